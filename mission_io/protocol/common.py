@@ -1,7 +1,7 @@
 """What the mission protocol's two sides share: timings, results, item <-> message conversion.
 
 Source for every rule here: the MAVLink Mission Protocol (mavlink.io/en/services/mission.html)
-and common.xml; see PEERS.md for how MAVSDK, ArduPilot and PX4 apply it.
+and common.xml; see docs/peers.md for how MAVSDK, ArduPilot and PX4 apply it.
 """
 
 from __future__ import annotations
@@ -97,12 +97,12 @@ def item_from_message(msg: Message) -> MissionItem:
         mission_type=mission_type_of(msg))
 
 
+_MISSION_TYPES = {int(t): t for t in MissionType}
+
+
 def mission_type_of(msg: Message) -> MissionType:
-    value = getattr(msg, "mission_type", 0)
-    try:
-        return MissionType(value)
-    except ValueError:
-        return MissionType.MISSION
+    """The message's mission_type (MISSION if it has none, or one we do not know)."""
+    return _MISSION_TYPES.get(getattr(msg, "mission_type", 0), MissionType.MISSION)
 
 
 _RESULT_BY_FIELD = {
