@@ -7,14 +7,12 @@
 Exit status: 0 when the job is done and the vehicle is back in the autopilot's hands; 1 when
 it was aborted (the reason in one line on stderr); 2 for bad input (one line, no traceback).
 
-Jobs built so far: ``--vehicle copter|plane --mission FILE`` (no ``--controller``) uploads the
-mission, arms, flies it in the autopilot's mission mode (AUTO / AUTO.MISSION) and waits for its
-end (the last item reached; landed and disarmed when it ends in a landing): for the plane that
-is its autopilot's own AUTO (L1/TECS), the baseline the tube MPC is compared with. Throughout,
-the offboard runner answers every state stamp-only, so a lockstep SITL stays in lockstep from
-take-off to landing. The plane's offboard job (terrain-following survey with the tube MPC,
-``--controller``) and the rover's are not built yet: asked for, `companion run` says so and
-exits 2.
+Jobs built so far: ``--vehicle copter --mission FILE`` uploads the mission, arms, flies it in
+the autopilot's mission mode (AUTO / AUTO.MISSION) and waits for its end (the last item
+reached; landed and disarmed when it ends in a landing). Throughout, the offboard runner
+answers every state stamp-only, so a lockstep SITL stays in lockstep from take-off to landing.
+The plane's job (terrain-following survey with the tube MPC) and the rover's are not built
+yet: asked for, `companion run` says so and exits 2.
 
 `--out DIR` gets `run.tlog` (every message sent and received, as MAVExplorer and Mission
 Planner read it), `telemetry.csv` (the state stream: one row per ODOMETRY) and `metrics.json`
@@ -52,8 +50,8 @@ from mission_io.modes import VehicleKind
 
 Message = Any
 _NOT_BUILT = {
-    "plane": "the plane's offboard job (the terrain-following survey with the tube MPC, "
-             "issue 8 §4) is not built yet; without --controller it flies --mission in AUTO",
+    "plane": "the plane's job (the terrain-following survey with the tube MPC, issue 8 §4) "
+             "is not built yet",
     "rover4ws": "the rover's job (row following, its own issue) is not built yet",
 }
 _CSV_COLUMNS = ("time_s", "north_m", "east_m", "down_m", "qw", "qx", "qy", "qz", "vx_m_s",
@@ -101,7 +99,7 @@ class _Inputs:
 def _inputs(args: argparse.Namespace) -> _Inputs:
     """Everything checked before connecting; `RunInputError` (or a mission file's own error,
     which names the line) for the first problem."""
-    if args.vehicle in _NOT_BUILT and (args.vehicle != "plane" or args.controller is not None):
+    if args.vehicle in _NOT_BUILT:
         raise RunInputError(f"--vehicle {args.vehicle}: {_NOT_BUILT[args.vehicle]}")
     try:
         parse_url(args.connect)
@@ -112,8 +110,8 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
                             "autopilot's own mission; no offboard controller is built for "
                             "the copter yet")
     if args.mission is None:
-        raise RunInputError(f"--vehicle {args.vehicle} needs --mission FILE (its job flies "
-                            "that mission in the autopilot's mission mode)")
+        raise RunInputError("--vehicle copter needs --mission FILE (its job flies that "
+                            "mission in the autopilot's mission mode)")
     for name, value in (("--timeout", args.timeout_s), ("--max-time-s", args.max_time_s)):
         if not (math.isfinite(value) and value > 0):
             raise RunInputError(f"{name} must be a number > 0, not {value!r}")
@@ -121,11 +119,11 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
     if args.map is not None:
         if not os.path.isdir(args.map):
             raise RunInputError(f"--map {args.map}: not a directory")
-        warnings.append(f"--map is not used by the {args.vehicle}'s mission job")
+        warnings.append("--map is not used by the copter's mission job")
     if args.terrain is not None:
         if args.terrain != "parcel-f" and not os.path.isfile(args.terrain):
             raise RunInputError(f"--terrain {args.terrain}: no such file (or 'parcel-f')")
-        warnings.append(f"--terrain is not used by the {args.vehicle}'s mission job")
+        warnings.append("--terrain is not used by the copter's mission job")
     mission = read_mission(args.mission)  # MissionFileError: path:line: what
     if not mission.body:
         raise RunInputError(f"{args.mission}: the mission has no items to fly")

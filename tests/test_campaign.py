@@ -1,6 +1,8 @@
 """`companion campaign` end to end on a Dask LocalCluster (2 workers): four copter missions
-(wind x seed) and one plane survey (its own AUTO) as five tasks, each its own lockstep SITL and
-`companion run`; every row judged on the SITL's own recording; results.parquet, plots; a rerun
+(wind x seed) as four tasks, each its own lockstep SITL and `companion run` (the pair this
+build's `companion run` flies; the plane's, rover's and quadrotor's offboard jobs are checked
+in test_campaign_spec.py); every row judged on the SITL's own recording; results.parquet,
+plots, the progress bar; a rerun
 of the same spec and folder skips what is done (and reruns only a scenario whose result is
 gone, to the same row); the same spec in another folder gives the same table; a scenario whose
 SITL is killed is reported as an error (and rerun by a resume), not lost; one past its deadline
@@ -27,9 +29,8 @@ from companion.campaign.spec import iter_keys, load_spec
 from companion.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
-PARCEL_F = ROOT / "tests" / "fixtures" / "parcels" / "parcel_f.geojson"
 
-SPEC = f"""\
+SPEC = """\
 [campaign]
 name = "ci"
 deadline_s = 900
@@ -46,13 +47,6 @@ seed = [1, 2]
 [zip]
 vehicle = ["copter"]
 mission = ["copter.waypoints"]
-
-[[scenarios]]                    # the plane's own AUTO over a survey of Parcel F (flat ground)
-vehicle = "plane"
-parcel = "{PARCEL_F}"
-height_m = 150.0
-seed = 1
-turbulence_m_s = 0.0
 """
 
 
@@ -73,14 +67,6 @@ def odometry_count(tlog: Path) -> int:
     n = 0
     while log.recv_match(type="ODOMETRY") is not None:
         n += 1
-    return n
-
-
-def camera_triggers(tlog: Path) -> int:
-    log = mavutil.mavlink_connection(str(tlog))
-    n = 0
-    while (msg := log.recv_match(type="CAMERA_TRIGGER")) is not None:
-        n += msg.get_srcSystem() == 1
     return n
 
 
@@ -113,10 +99,9 @@ def test_every_scenario_is_a_row_judged_on_the_sitl_recording(
         campaign: tuple[Path, Path, CampaignReport]) -> None:
     _, out, report = campaign
     rows = report.table.to_pylist()
-    assert (report.ran, report.skipped) == (5, 0)
+    assert (report.ran, report.skipped) == (4, 0)
     assert [(r["vehicle"], r["wind_m_s"], r["seed"]) for r in rows] == [
-        ("copter", 0.0, 1), ("copter", 0.0, 2), ("copter", 2.0, 1), ("copter", 2.0, 2),
-        ("plane", 0.0, 1)]
+        ("copter", 0.0, 1), ("copter", 0.0, 2), ("copter", 2.0, 1), ("copter", 2.0, 2)]
     for r in rows:
         assert r["outcome"] == "done", r["reason"]
         assert r["crashed"] is False and r["legs_flown"] == r["legs"] >= 1
@@ -137,17 +122,14 @@ def test_every_scenario_is_a_row_judged_on_the_sitl_recording(
                                 "roll_deg", "cross_track_rms_m", "throttle_deviation",
                                 "lane_gap_fraction", "photos_missing_fraction",
                                 "touchdown_m"), oks, strict=True) if ok is False)
-    copters, plane = rows[:4], rows[4]
-    for r in copters:
+    for r in rows:
         assert r["touchdown_m"] < 3.0 and r["lanes"] is None
+        # the fixed wing's bounds and the lanes' do not apply to a copter's mission
         assert r["ok_course_deg"] is None and r["ok_lane_gap_fraction"] is None
-    # the plane flew the survey's lanes; its photos are the SITL's CAMERA_TRIGGERs
-    summary = next((out / "missions").glob("survey-150m-*.json")).read_text()
-    assert plane["lanes"] == 2 and '"lanes": 2' in summary
-    assert plane["photos_planned"] == 20 and '"photos": 20' in summary
-    assert plane["photos_taken"] == camera_triggers(out / plane["sitl_tlog"])
-    assert plane["ok_course_deg"] is not None and plane["airspeed_fraction_max"] < 0.2
-    assert plane["flight_s"] > 100.0 and plane["items_reached"] == plane["items"] - 1
+        assert r["items_reached"] == r["items"] - 1  # all but the home row
+    # the wind moved the copters: the calm flights and the windy ones differ
+    calm, windy = rows[0], rows[2]
+    assert calm["cross_track_max_m"] != windy["cross_track_max_m"]
 
 
 def test_the_table_the_parquet_and_the_plots(campaign: tuple[Path, Path, CampaignReport]
@@ -156,7 +138,7 @@ def test_the_table_the_parquet_and_the_plots(campaign: tuple[Path, Path, Campaig
     assert pq.read_table(out / "results.parquet").equals(report.table)
     assert report.plots == ("constraints_vs_wind.png",)
     assert (out / "plots" / "constraints_vs_wind.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "5 scenarios:" in report.summary and "5 done" in report.summary
+    assert "4 scenarios:" in report.summary and "4 done" in report.summary
 
 
 def test_a_rerun_skips_what_is_done(campaign: tuple[Path, Path, CampaignReport],
@@ -166,15 +148,15 @@ def test_a_rerun_skips_what_is_done(campaign: tuple[Path, Path, CampaignReport],
     stamps = [p.stat().st_mtime_ns for p in results]
     assert main(["campaign", str(spec), "--out", str(out), "--workers", "2"]) == 0
     captured = capsys.readouterr()
-    assert "5 of 5 scenarios done before, 0 to run" in captured.err
-    assert "5 scenarios:" in captured.out and "results.parquet" in captured.out
+    assert "4 of 4 scenarios done before, 0 to run" in captured.err
+    assert "4 scenarios:" in captured.out and "results.parquet" in captured.out
     assert [p.stat().st_mtime_ns for p in results] == stamps  # nothing ran again
     assert pq.read_table(out / "results.parquet").equals(report.table)
     # one result gone: only that scenario runs again, to the same row
     keys = [k for k, _ in iter_keys(load_spec(spec).scenarios)]
     (out / "scenarios" / keys[3] / "result.json").unlink()
     again = run_campaign(spec, out, workers=2)
-    assert (again.ran, again.skipped) == (1, 4)
+    assert (again.ran, again.skipped) == (1, 3)
     assert [p.stat().st_mtime_ns for p in results if keys[3] not in str(p)] == [
         s for p, s in zip(results, stamps, strict=True) if keys[3] not in str(p)]
     assert machine_free(again.table).equals(machine_free(report.table))
@@ -184,7 +166,7 @@ def test_the_same_spec_twice_gives_the_same_table(
         campaign: tuple[Path, Path, CampaignReport], tmp_path: Path) -> None:
     spec, _, report = campaign
     second = run_campaign(spec, tmp_path / "again", workers=2)
-    assert second.ran == 5
+    assert second.ran == 4
     first_rows = machine_free(report.table).to_pylist()
     second_rows = machine_free(second.table).to_pylist()
     for a, b in zip(first_rows, second_rows, strict=True):
@@ -222,6 +204,12 @@ def test_a_killed_scenario_is_reported_not_lost(tmp_path: Path,
     assert "sitl ended by SIGKILL" in rows[victim]["reason"]
     assert [r["outcome"] for k, r in rows.items() if k != victim] == ["done"]
     assert "error" in captured.out and "sitl ended by SIGKILL" in captured.out
+    # the progress bar (stderr, not a terminal: a line per finished scenario)
+    bars = [ln for ln in captured.err.splitlines() if ln.startswith("campaign [")]
+    assert len(bars) == 2 and {ln.split(" - ")[1] for ln in bars} == {
+        "seed=1: error", "seed=2: done"}
+    assert bars[-1].startswith("campaign [" + "#" * 30 + "] 2/2: 1 done, 1 error, ")
+    assert bars[0].startswith("campaign [" + "#" * 15 + "." * 15 + "] 1/2: 1 ")
     assert not processes_with(str(out))  # nothing of it left running
     # a resume runs the killed one again, and only it
     again = run_campaign(spec, out, workers=2)
@@ -231,8 +219,9 @@ def test_a_killed_scenario_is_reported_not_lost(tmp_path: Path,
 
 def test_a_scenario_past_its_deadline_is_killed_and_reported(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    text = (f'[campaign]\ndeadline_s = 8\n[fixed]\nvehicle = "plane"\n'
-            f'controller = "autopilot"\nparcel = "{PARCEL_F}"\nheight_m = 150.0\n')
+    # a copter's flight takes longer than 3 s of wall time (its companion's start alone is ~2 s)
+    text = ('[campaign]\ndeadline_s = 3\n[fixed]\nvehicle = "copter"\n'
+            'controller = "autopilot"\nmission = "copter.waypoints"\n')
     spec = write_spec(tmp_path / "spec", text)
     out = tmp_path / "out"
     started = time.monotonic()
@@ -240,8 +229,8 @@ def test_a_scenario_past_its_deadline_is_killed_and_reported(
     assert status == 1
     (row,) = pq.read_table(out / "results.parquet").to_pylist()
     assert row["outcome"] == "timeout" and row["passed"] is False
-    assert row["reason"] == "past the deadline of 8 s of wall time: both process groups killed"
-    assert 8.0 <= row["wall_s"] < 30.0 and time.monotonic() - started < 120.0
+    assert row["reason"] == "past the deadline of 3 s of wall time: both process groups killed"
+    assert 3.0 <= row["wall_s"] < 30.0 and time.monotonic() - started < 120.0
     assert not processes_with(str(out))  # the SITL and the companion are gone
     assert "timeout" in capsys.readouterr().out
 

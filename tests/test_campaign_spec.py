@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 
+from companion.campaign import jobs
 from companion.campaign.driver import check
 from companion.campaign.errors import SpecError
-from companion.campaign.spec import iter_keys, load_spec
+from companion.campaign.spec import Scenario, iter_keys, load_spec
 from companion.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -97,6 +98,21 @@ def test_identity_is_stable_and_follows_the_inputs(tmp_path: Path) -> None:
     assert not set(changed) & set(keys)
 
 
+def test_a_map_folder_counts_by_its_files(tmp_path: Path) -> None:
+    text = '[fixed]\nvehicle = "rover4ws"\ncontroller = "cascade"\nmap = "maps/f"\n'
+    (tmp_path / "a" / "maps" / "f" / "rows").mkdir(parents=True)
+    (tmp_path / "a" / "maps" / "f" / "rows" / "rows.geojson").write_text("{}")
+    (scenario,) = load_spec(write(tmp_path / "a", text)).scenarios
+    assert scenario.map == str(tmp_path / "a" / "maps" / "f")
+    ((key, _),) = iter_keys([scenario])
+    shutil.copytree(tmp_path / "a", tmp_path / "b")  # elsewhere, the same files: the same
+    ((moved, _),) = iter_keys(load_spec(tmp_path / "b" / "spec.toml").scenarios)
+    assert moved == key
+    (tmp_path / "b" / "maps" / "f" / "rows" / "rows.geojson").write_text("{ }")
+    ((changed, _),) = iter_keys(load_spec(tmp_path / "b" / "spec.toml").scenarios)
+    assert changed != key
+
+
 FIXED = '[fixed]\nvehicle = "copter"\ncontroller = "autopilot"\nmission = "m.waypoints"\n'
 
 
@@ -123,6 +139,8 @@ FIXED = '[fixed]\nvehicle = "copter"\ncontroller = "autopilot"\nmission = "m.way
     (FIXED.replace('controller = "autopilot"\n', ""), 1, "missing 'controller'"),
     (FIXED.replace("m.waypoints", "nope.waypoints"), 4, "[fixed] mission: no such file "
                                                         "'nope.waypoints'"),
+    (FIXED + 'map = "maps/none"\n', 5, "[fixed] map: no such folder 'maps/none'"),
+    (FIXED + 'route = "m.waypoints"\n', 5, "[fixed] route: no such folder 'm.waypoints'"),
     (FIXED + "[campaign]\ndeadline_s = 0\n", 6, "deadline_s: must be > 0, not 0"),
     (FIXED + "mass_scale = true\n", 5, "mass_scale: expected a number, got True"),
     (FIXED + "wind_m_s = = 1\n", 5, "not valid TOML: Invalid value"),
@@ -143,24 +161,24 @@ def test_a_bad_spec_is_one_line_naming_where(tmp_path: Path, text: str, line: in
 
 
 @pytest.mark.parametrize(("text", "says"), [
-    ('[fixed]\nvehicle = "plane"\nparcel = "P"\nheight_m = 150\n'
-     '[grid]\ncontroller = ["autopilot", "trmpc", "mpc"]\n',
-     "cannot run plane/trmpc, plane/mpc (plane/trmpc: companion run --vehicle plane "
-     "--controller trmpc (the terrain-following survey with the tube MPC) is not built yet; "
-     "plane/mpc: "),
     ('[fixed]\nvehicle = "copter"\ncontroller = "pid"\nmission = "m.waypoints"\n',
-     "cannot run copter/pid (copter/pid: controller 'pid' is unknown for the copter (known: "
-     "autopilot, mpc)); built: plane/autopilot, copter/autopilot"),
+     "cannot run copter/pid: controller 'pid' is unknown for the copter (known: autopilot, "
+     "mpc)"),
+    ('[fixed]\nvehicle = "rover4ws"\ncontroller = "trmpc"\nmap = "."\n',
+     "cannot run rover4ws/trmpc: controller 'trmpc' is unknown for the rover4ws (known: "
+     "cascade)"),
     ('[fixed]\nvehicle = "copter"\ncontroller = "autopilot"\n',
      "scenario 1 (vehicle=copter): copter/autopilot flies a mission file: give mission"),
     ('[fixed]\nvehicle = "copter"\ncontroller = "autopilot"\nmission = "m.waypoints"\n'
      "height_m = 10\n", "copter/autopilot flies its mission file as written"),
-    ('[fixed]\nvehicle = "plane"\ncontroller = "autopilot"\nparcel = "P"\n',
-     "plane/autopilot flies a survey (parcel and height_m) or a mission file (mission)"),
-    ('[fixed]\nvehicle = "plane"\ncontroller = "autopilot"\nparcel = "P"\n'
-     "[grid]\nheight_m = [150, 100]\n",
-     "scenario 2 (height_m=100): speed 12 m/s is above 10.00 m/s, the most that keeps 85% "
-     "front overlap"),
+    ('[fixed]\nvehicle = "copter"\ncontroller = "autopilot"\nmission = "m.waypoints"\n'
+     'map = "."\n', "copter/autopilot flies a mission file: map and route do not apply"),
+    ('[fixed]\nvehicle = "plane"\ncontroller = "trmpc"\nparcel = "P"\n',
+     "plane/trmpc flies a survey (parcel and height_m) or a mission file (mission)"),
+    ('[fixed]\nvehicle = "copter"\ncontroller = "mpc"\n',
+     "copter/mpc drives a `companion map build` folder: give map"),
+    ('[fixed]\nvehicle = "rover4ws"\ncontroller = "cascade"\nmap = "."\n'
+     'mission = "m.waypoints"\n', "rover4ws/cascade follows the map's rows: parcel, height_m"),
 ])
 def test_a_spec_that_cannot_run_is_refused_before_anything_runs(
         tmp_path: Path, text: str, says: str, capsys: pytest.CaptureFixture[str]) -> None:
@@ -172,20 +190,86 @@ def test_a_spec_that_cannot_run_is_refused_before_anything_runs(
     assert not (out / "scenarios").exists()  # no scenario started
 
 
-def test_the_shipped_examples(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def test_a_job_this_companion_run_does_not_take_is_one_line_naming_the_pair(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+        ) -> None:
+    # a pair whose command line no build of `companion run` takes (an option it has not got)
+    monkeypatch.setitem(jobs.JOBS, ("copter", "future"), jobs.Job(
+        ("--flight-plan", "{mission}"), "mission", "a job from the future"))
+    path = write(tmp_path, FIXED.replace('"autopilot"', '"future"'))
+    out = tmp_path / "out"
+    assert main(["campaign", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"companion campaign: {path}: cannot run copter/future: copter/future (a "
+                   "job from the future): this build's `companion run` refuses `--vehicle "
+                   "copter --flight-plan m.waypoints`: unrecognized arguments: --flight-plan "
+                   f"{tmp_path / 'm.waypoints'}")
+    assert not out.exists()  # refused before anything is written
+
+
+def test_each_pair_runs_its_jobs_command_line() -> None:
+    """The contracts of `companion run` (docs: README, companion run's docstring) as the
+    campaign fills them in; optional arguments left out when the scenario has no value."""
+    plane = Scenario("plane", "trmpc", parcel="/p.geojson", height_m=150.0, terrain="parcel-f")
+    assert jobs.companion_args(plane, "/m/s.waypoints") == [
+        "--controller", "trmpc", "--mission", "/m/s.waypoints", "--terrain", "parcel-f"]
+    flat = Scenario("plane", "mpc", parcel="/p.geojson", height_m=150.0)
+    assert jobs.companion_args(flat, "/m/s.waypoints") == [
+        "--controller", "mpc", "--mission", "/m/s.waypoints"]
+    copter = Scenario("copter", "autopilot", mission="/c.waypoints")
+    assert jobs.companion_args(copter, "/c.waypoints") == ["--mission", "/c.waypoints"]
+    for vehicle, controller in (("copter", "mpc"), ("rover4ws", "cascade")):
+        alone = Scenario(vehicle, controller, map="/maps/f")
+        assert jobs.companion_args(alone, None) == ["--map", "/maps/f"]
+        routed = Scenario(vehicle, controller, map="/maps/f", route="/routes/r")
+        assert jobs.companion_args(routed, None) == ["--map", "/maps/f", "--route", "/routes/r"]
+
+
+@pytest.mark.parametrize(("vehicle", "controller", "keys"), [
+    ("plane", "trmpc", f'parcel = "{PARCEL_F}"\nheight_m = 150.0\nterrain = "parcel-f"\n'),
+    ("plane", "mpc", f'parcel = "{PARCEL_F}"\nheight_m = 150.0\n'),
+    ("copter", "mpc", 'map = "maps"\n'),
+    ("rover4ws", "cascade", 'map = "maps"\nroute = "maps"\n'),
+])
+def test_a_pair_runs_when_this_builds_companion_run_takes_its_job(
+        tmp_path: Path, vehicle: str, controller: str, keys: str) -> None:
+    """The jobs being built on other branches: a spec error naming the pair and `companion
+    run`'s own reason while this build refuses the job's command line, and taken as it is once
+    the job is here (the check asks `companion run`, it does not keep a list)."""
+    (tmp_path / "maps").mkdir()
+    path = write(tmp_path, f'[fixed]\nvehicle = "{vehicle}"\ncontroller = "{controller}"\n'
+                           + keys)
+    spec = load_spec(path)
+    (scenario,) = spec.scenarios
+    problem = jobs.command_problem(vehicle, jobs.companion_args(scenario, None))
+    if problem is None:
+        check(spec)
+    else:
+        with pytest.raises(SpecError) as info:
+            check(spec)
+        text = str(info.value)
+        assert len(text.splitlines()) == 1
+        assert text.startswith(f"{path}: cannot run {vehicle}/{controller}: ")
+        assert text.endswith(problem)
+
+
+def test_the_shipped_examples() -> None:
     fig12 = load_spec(EXAMPLES / "fig12_heights.toml")
-    check(fig12)  # runnable today: the plane's own AUTO
     assert {s.height_m for s in fig12.scenarios} == {59.04, 104.52, 150.0}
     assert sorted({s.turbulence_m_s for s in fig12.scenarios}) == [0.0, 1.0]
-    assert {s.pair for s in fig12.scenarios} == {("plane", "autopilot")}
+    assert {s.pair for s in fig12.scenarios} == {("plane", "trmpc")}
     sweep = load_spec(EXAMPLES / "robustness.toml")
     assert len(sweep.scenarios) == 2 * 6 * 3 * 5
     assert {(s.mass_scale, s.aero_scale) for s in sweep.scenarios} == {
         (0.9, 0.9), (1.0, 1.0), (1.1, 1.1)}
-    # refused, as its comment says, until the TRMPC and MPC plane jobs are built
-    assert main(["campaign", str(EXAMPLES / "robustness.toml"), "--out",
-                 str(tmp_path / "out")]) == 2
-    assert "cannot run plane/trmpc, plane/mpc" in capsys.readouterr().err
+    assert {s.pair for s in sweep.scenarios} == {("plane", "trmpc"), ("plane", "mpc")}
+    # runnable exactly when this build's `companion run` flies the plane's survey job
+    for spec in (fig12, sweep):
+        if jobs.command_problem("plane", ["--controller", "trmpc", "--terrain", "parcel-f"]):
+            with pytest.raises(SpecError, match=r": cannot run plane/trmpc"):
+                check(spec)
+        else:
+            check(spec)
 
 
 def test_workers_go_with_a_local_cluster_only(tmp_path: Path,

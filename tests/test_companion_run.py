@@ -57,10 +57,8 @@ def run_main(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, 
 
 
 @pytest.mark.parametrize(("extra", "says"), [
-    (["--vehicle", "plane", "--controller", "trmpc"],
-     "--vehicle plane: the plane's offboard job (the terrain-following survey with the tube "
-     "MPC, issue 8 §4) is not built yet"),
-    (["--vehicle", "plane"], "--vehicle plane needs --mission FILE"),
+    (["--vehicle", "plane"], "--vehicle plane: the plane's job (the terrain-following survey "
+                             "with the tube MPC, issue 8 §4) is not built yet"),
     (["--vehicle", "rover4ws"], "the rover's job (row following, its own issue) is not built"),
     (["--vehicle", "copter"], "--vehicle copter needs --mission FILE"),
     (["--vehicle", "copter", "--controller", "trmpc", "--mission", "M"],

@@ -47,15 +47,22 @@ class CampaignReport:
 
 
 def check(spec: CampaignSpec) -> None:
-    """Every scenario's job is built and has what it needs; else a SpecError."""
-    refused = jobs.refused(spec.scenarios)
-    if refused is not None:
-        raise SpecError(spec.path, None, refused)
+    """Every scenario's pair has a job that this build's `companion run` takes, and the
+    scenario has what the job needs; else a SpecError. (The surveys are not planned yet: a
+    plane's command line is checked here without its mission, and again with it in
+    `plan_tasks`.)"""
+    unknown = jobs.unknown(spec.scenarios)
+    if unknown is not None:
+        raise SpecError(spec.path, None, unknown)
     for number, scenario in enumerate(spec.scenarios, start=1):
         problem = jobs.requirement(scenario)
         if problem is not None:
             raise SpecError(spec.path, None, f"scenario {number} "
                             f"({label(scenario, spec.varying or ('vehicle',))}): {problem}")
+    refused = jobs.refused_commands(
+        (s.pair, tuple(jobs.companion_args(s, s.mission))) for s in spec.scenarios)
+    if refused is not None:
+        raise SpecError(spec.path, None, refused)
 
 
 def load_result(folder: Path) -> dict[str, Any] | None:
@@ -80,6 +87,10 @@ def plan_tasks(spec: CampaignSpec, out: Path) -> tuple[list[Task], list[dict[str
                     planned_photos=flight.planned_photos, deadline_s=spec.run.deadline_s,
                     max_time_s=spec.run.max_time_s)
         tasks.append(task)
+    refused = jobs.refused_commands((t.scenario.pair, t.companion_args) for t in tasks)
+    if refused is not None:  # e.g. a planned survey that the plane's job does not take
+        raise SpecError(spec.path, None, refused)
+    for task in tasks:
         result = load_result(task.folder)
         done.append(result if result is not None and result.get("outcome") not in RETRIED
                     else None)

@@ -3,7 +3,8 @@
 A plane scenario with `parcel` and `height_m` flies the snake survey that
 ``mission-io survey PARCEL --camera rededge --height-m H [--terrain T]`` writes (the same
 library calls, in-process: one plan per distinct parcel, height and terrain, shared by every
-scenario that flies it); a scenario with `mission` flies that file as it is.
+scenario that flies it); a scenario with `mission` flies that file as it is; one whose job
+follows a map (`map`, `route`) has no mission here.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.campaign.errors import SpecError
+from companion.campaign.jobs import JOBS
 from companion.campaign.spec import Scenario, file_digest
 from mission_io.atomic import write_bytes_atomic, write_text_atomic
 from mission_io.errors import MissionIoError
@@ -25,10 +27,10 @@ CAMERA = "rededge"  # the paper's MicaSense RedEdge
 
 @dataclass(frozen=True)
 class Flight:
-    """A scenario's mission: the file, its home (lat, lon, alt AMSL) and its planned photos
-    (None: no camera plan)."""
+    """A scenario's mission: the file (None: a job that follows a map, not a mission), its
+    home (lat, lon, alt AMSL) and its planned photos (None: no camera plan)."""
 
-    mission: str
+    mission: str | None
     home: tuple[float, float, float] | None
     planned_photos: int | None
     command: str
@@ -91,6 +93,9 @@ def prepare_flights(spec_path: str, scenarios: list[Scenario], folder: Path,
     for number, (scenario, text) in enumerate(zip(scenarios, labels, strict=True), start=1):
         key = (scenario.parcel, scenario.height_m, scenario.speed_m_s, scenario.trigger_hz,
                scenario.terrain, scenario.mission)
+        if JOBS[scenario.pair].flies == "map":  # the job follows its map: nothing to plan
+            flights.append(Flight(None, None, None, f"(the map {scenario.map})"))
+            continue
         flight = cache.get(key)
         if flight is None:
             try:

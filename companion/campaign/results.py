@@ -52,10 +52,12 @@ METRIC_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
 _INPUT_TYPES: dict[str, pa.DataType] = {
     "seed": pa.int64(), "vehicle": pa.string(), "controller": pa.string(),
     "autopilot": pa.string(), "parcel": pa.string(), "terrain": pa.string(),
-    "mission": pa.string(),
+    "mission": pa.string(), "map": pa.string(), "route": pa.string(),
 }
-#: columns that measure the machine, not the scenario (left out when comparing two runs)
-WALL_CLOCK_COLUMNS = ("wall_s", "children_cpu_s")
+#: columns that measure the machine, not the scenario (left out when comparing two runs): the
+#: QP solve times a job reports are wall-clock too
+WALL_CLOCK_COLUMNS = ("wall_s", "children_cpu_s", "solve_median_s", "solve_p99_s",
+                      "solve_max_s")
 
 
 def schema() -> pa.Schema:
@@ -67,7 +69,6 @@ def schema() -> pa.Schema:
     cols += [pa.field(f"ok_{b}", pa.bool_()) for b in BOUND_METRICS]
     cols += [pa.field(name, kind) for name, kind in METRIC_COLUMNS]
     cols += [pa.field(name, pa.int64()) for name in ("states_missed", "datagrams_dropped")]
-    cols += [pa.field(f"solve_{q}_s", pa.float64()) for q in ("median", "p99", "max")]
     cols += [pa.field(name, pa.float64()) for name in WALL_CLOCK_COLUMNS]
     cols += [pa.field(name, pa.string()) for name in (
         "folder", "sitl_tlog", "companion_out", "mission_file")]
@@ -151,7 +152,7 @@ def row(scenario: Scenario, result: Mapping[str, Any], bounds: Bounds) -> dict[s
                                 if relay else None)
     for q, value in solve_times(companion).items():
         out[f"solve_{q}_s"] = value
-    for name in WALL_CLOCK_COLUMNS:
+    for name in ("wall_s", "children_cpu_s"):
         out[name] = result.get(name)
     paths = result.get("paths") or {}
     out.update(folder=paths.get("folder"), sitl_tlog=paths.get("sitl_tlog"),

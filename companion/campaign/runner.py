@@ -44,7 +44,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from companion.campaign.spec import Scenario
+from companion.campaign.spec import PATH_KEYS, Scenario
 from companion.campaign.track import flight_metrics
 from mission_io.atomic import write_text_atomic
 from mission_io.relay import FaultSettings, run_relay
@@ -87,7 +87,7 @@ class Task:
     key: str
     scenario: Scenario
     campaign_dir: str
-    mission: str
+    mission: str | None
     home: tuple[float, float, float] | None
     companion_args: tuple[str, ...]
     planned_photos: int | None
@@ -394,8 +394,8 @@ def run_scenario(task: Task) -> dict[str, Any]:
                            - cpu0.children_user - cpu0.children_system),
         "paths": {name: _relative(path, root) for name, path in (
             ("folder", folder), ("sitl_tlog", tlog), ("companion_out", folder / "companion"),
-            ("mission", Path(task.mission)), ("sitl_log", folder / "sitl.log"),
-            ("companion_log", folder / "companion.log"))},
+            ("sitl_log", folder / "sitl.log"), ("companion_log", folder / "companion.log"))}
+            | ({"mission": _relative(Path(task.mission), root)} if task.mission else {}),
     })
     write_text_atomic(folder / RESULT_NAME, json.dumps(result, indent=1) + "\n")
     return dict(result)
@@ -410,7 +410,7 @@ def _relative(path: Path, root: Path) -> str:
 
 def _relative_inputs(scenario: Scenario, root: Path) -> dict[str, Any]:
     inputs = scenario.inputs()
-    for key in ("parcel", "terrain", "mission"):
+    for key in PATH_KEYS:
         value = inputs[key]
         if isinstance(value, str) and os.path.isabs(value):
             inputs[key] = os.path.basename(value)

@@ -7,9 +7,9 @@
 
     [fixed]                     # one value each, for every scenario
     vehicle = "plane"
-    controller = "autopilot"
+    controller = "trmpc"        # (vehicle, controller) -> a `companion run` job (campaign.jobs)
     parcel = "parcel_f.geojson" # files relative to this spec's folder, as the CLI takes them
-    terrain = "parcel-f"
+    terrain = "parcel-f"        # (a rover's or quadrotor's job takes map = "DIR", route = "DIR")
 
     [grid]                      # a list each; the campaign is their product (file order)
     height_m = [150.0, 59.0]
@@ -48,13 +48,16 @@ from companion.campaign.errors import ScenarioValueError, SpecError
 
 #: bump when what a result file holds, or how a scenario is run, changes meaning: every
 #: scenario's identity (its hash) changes with it, so a resume reruns them all
-RESULT_FORMAT = 1
+RESULT_FORMAT = 2
 
 VEHICLES = ("plane", "copter", "rover4ws")
 AUTOPILOTS = ("ardupilot", "px4")
-#: scenario keys that name files (resolved against the spec's folder; their contents, not
-#: their paths, go into a scenario's identity)
+#: scenario keys that name files, and folders (`companion map build` / `companion plan` outputs):
+#: resolved against the spec's folder; their contents, not their paths, go into a scenario's
+#: identity
 FILE_KEYS = ("parcel", "terrain", "mission")
+DIR_KEYS = ("map", "route")
+PATH_KEYS = FILE_KEYS + DIR_KEYS
 BUILTIN_TERRAIN = "parcel-f"
 
 
@@ -71,8 +74,9 @@ def _number(key: str, value: object) -> float:
 class Scenario:
     """One closed loop: a vehicle and its controller against the SITL in given conditions.
 
-    Files (`parcel`, `terrain`, `mission`) are absolute paths here (`terrain` may be
-    ``"parcel-f"``, the built-in hillside). Angles in degrees as the CLI takes them.
+    Files (`parcel`, `terrain`, `mission`) and folders (`map`, `route`) are absolute paths
+    here (`terrain` may be ``"parcel-f"``, the built-in hillside). Angles in degrees as the CLI
+    takes them.
     """
 
     vehicle: str
@@ -98,6 +102,10 @@ class Scenario:
     parcel: str | None = None
     terrain: str | None = None
     mission: str | None = None
+    #: a `companion map build` folder and a `companion plan` route folder (the rover's and
+    #: the quadrotor's jobs: `companion run --map DIR [--route DIR]`)
+    map: str | None = None
+    route: str | None = None
 
     def __post_init__(self) -> None:
         for key in ("vehicle", "controller", "autopilot"):
@@ -138,10 +146,11 @@ class Scenario:
         if not 0.0 <= loss < 1.0:
             raise ScenarioValueError("loss", f"must be in [0, 1), not {loss:g}")
         object.__setattr__(self, "loss", loss)
-        for key in FILE_KEYS:
+        for key in PATH_KEYS:
             value = getattr(self, key)
             if value is not None and (not isinstance(value, str) or not value):
-                raise ScenarioValueError(key, f"expected a file name, got {value!r}")
+                kind = "folder" if key in DIR_KEYS else "file"
+                raise ScenarioValueError(key, f"expected a {kind} name, got {value!r}")
         if self.parcel is not None and self.mission is not None:
             raise ScenarioValueError("mission", "give either parcel (and height_m: a survey) "
                                      "or mission (a file to fly), not both")
@@ -280,9 +289,10 @@ def _check_keys(src: _Source, table: str, values: Mapping[str, Any], known: Sequ
 
 def _resolve_files(src: _Source, base: Path, table: str, values: dict[str, Any],
                    index: int | None = None) -> dict[str, Any]:
-    """File keys made absolute against the spec's folder; a missing file is an error here."""
+    """File and folder keys made absolute against the spec's folder; a missing one is an
+    error here."""
     out = dict(values)
-    for key in FILE_KEYS:
+    for key in PATH_KEYS:
         if key not in out:
             continue
         options = out[key] if table in ("grid", "zip") else [out[key]]
@@ -297,9 +307,11 @@ def _resolve_files(src: _Source, base: Path, table: str, values: dict[str, Any],
                 resolved.append(value)
                 continue
             path = (base / value).resolve()
-            if not path.is_file():
-                raise src.error(f"{_where(table, index)} {key}: no such file {value!r} "
-                                f"(looked for {path})", table, key, index or 0)
+            folder = key in DIR_KEYS
+            if not (path.is_dir() if folder else path.is_file()):
+                raise src.error(f"{_where(table, index)} {key}: no such "
+                                f"{'folder' if folder else 'file'} {value!r} (looked for "
+                                f"{path})", table, key, index or 0)
             resolved.append(os.fspath(path))
         out[key] = resolved if table in ("grid", "zip") else resolved[0]
     return out
@@ -451,8 +463,16 @@ def load_spec(path: str | os.PathLike[str]) -> CampaignSpec:
 
 
 def file_digest(path: str) -> str:
-    """sha256 of a file's bytes, hex."""
+    """sha256 of a file's bytes, hex; of a folder, of its files' relative paths and bytes (in
+    sorted order, hidden files and folders left out)."""
     digest = hashlib.sha256()
+    if os.path.isdir(path):
+        root = Path(path)
+        for item in sorted(root.rglob("*")):
+            rel = item.relative_to(root)
+            if item.is_file() and not any(part.startswith(".") for part in rel.parts):
+                digest.update(f"{rel.as_posix()}\0{file_digest(os.fspath(item))}\0".encode())
+        return digest.hexdigest()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
@@ -465,7 +485,7 @@ def scenario_key(scenario: Scenario, digests: Mapping[str, str] | None = None) -
     contents (`digests` caches them by path); RESULT_FORMAT is part of it."""
     cache = digests if digests is not None else {}
     values: dict[str, Any] = scenario.inputs()
-    for key in FILE_KEYS:
+    for key in PATH_KEYS:
         value = values[key]
         if value is None or value == BUILTIN_TERRAIN:
             continue
@@ -485,7 +505,7 @@ def label(scenario: Scenario, keys: Sequence[str]) -> str:
     parts = []
     for key in keys:
         value = getattr(scenario, key)
-        if key in FILE_KEYS and isinstance(value, str) and value != BUILTIN_TERRAIN:
+        if key in PATH_KEYS and isinstance(value, str) and value != BUILTIN_TERRAIN:
             value = os.path.basename(value)
         parts.append(f"{key}={value:g}" if isinstance(value, float) else f"{key}={value}")
     return " ".join(parts)
@@ -498,6 +518,6 @@ def iter_keys(scenarios: Sequence[Scenario]) -> Iterator[tuple[str, Scenario]]:
         yield scenario_key(scenario, digests), scenario
 
 
-__all__ = ["BOUND_KEYS", "FILE_KEYS", "RESULT_FORMAT", "SCENARIO_KEYS", "Bounds",
-           "CampaignSpec", "RunSettings", "Scenario", "file_digest", "iter_keys", "label",
+__all__ = ["BOUND_KEYS", "DIR_KEYS", "FILE_KEYS", "PATH_KEYS", "RESULT_FORMAT", "SCENARIO_KEYS",
+           "Bounds", "CampaignSpec", "RunSettings", "Scenario", "file_digest", "iter_keys", "label",
            "load_spec", "scenario_key"]
