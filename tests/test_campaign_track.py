@@ -1,8 +1,9 @@
 """The campaign's metrics from a recorded .tlog, on recordings made here with known answers:
 a survey lane flown 3 m beside its line and 2 m above its height at 13 m/s for a 12 m/s
 reference gives exactly those deviations; 7 m beside it leaves the lane unflown (outside the
-5 m corridor); a lane whose end is never reached is not judged; a CRASH statustext is a crash;
-the mission judged is the one uploaded (PX4 numbering, no home item, too)."""
+5 m corridor); a lane whose end is never reached is not judged; a lane the autopilot never
+reached (an offboard job's) is judged on the track's stretch along it; a CRASH statustext is a
+crash; the mission judged is the one uploaded (PX4 numbering, no home item, too)."""
 
 from __future__ import annotations
 
@@ -47,10 +48,12 @@ def _item(seq: int, command: int, north: float = 0.0, east: float = 0.0, z: floa
 
 
 def _record(path: Path, *, offset_m: float, above_m: float, airspeed_m_s: float,
-            px4: bool = False, reach_end: bool = True, crash: bool = False) -> Path:
+            px4: bool = False, reach_end: bool = True, crash: bool = False,
+            offboard: bool = False) -> Path:
     """Home, take-off, speed 12 m/s, a run-in, a camera-on lane east along north = 0 at
     HEIGHT_M (relative), camera off, land at home; flown at `offset_m` north of the lane and
-    `above_m` above its height, straight east at `airspeed_m_s` (no wind)."""
+    `above_m` above its height, straight east at `airspeed_m_s` (no wind). `offboard`: the
+    lane's waypoints are not reached by the autopilot (an offboard job flies it in MANUAL)."""
     log = _Tlog()
     items = [
         _item(0, 16, frame=0, z=HOME[2]),  # home (ArduPilot's seq 0)
@@ -84,10 +87,10 @@ def _record(path: Path, *, offset_m: float, above_m: float, airspeed_m_s: float,
     while east <= LANE_M + 50.0:
         t = step * dt
         log.t_us = round(t * 1e6)
-        if east >= 0.0 and not at_start:
+        if east >= 0.0 and not at_start and not offboard:
             at_start = True
             log.add(mavlink.MAVLink_mission_item_reached_message(4 - shift))
-        if reach_end and east >= LANE_M and not at_end:
+        if reach_end and east >= LANE_M and not at_end and not offboard:
             at_end = True
             log.add(mavlink.MAVLink_mission_item_reached_message(6 - shift))
         # level, heading east: q = (cos 45, 0, 0, sin 45); velocity forward in the body
@@ -144,6 +147,22 @@ def test_a_lane_never_finished_is_not_judged_and_a_crash_is_said(tmp_path: Path)
     assert m["legs_flown"] == 0 and m["cross_track_rms_m"] is None
     assert m["lane_gap_fraction_max"] == 0.0  # the track did pass along it
     assert m["crashed"] is True and m["crash"] == "CRASH: touched terrain"
+
+
+def test_a_lane_an_offboard_job_flew_is_judged_on_its_track(tmp_path: Path) -> None:
+    # no MISSION_ITEM_REACHED for the lane: its window is the track's stretch on it
+    m = flight_metrics(_record(tmp_path / "run.tlog", offset_m=3.0, above_m=1.0,
+                               airspeed_m_s=12.0, offboard=True))
+    assert (m["legs"], m["legs_flown"]) == (1, 1) and m["per_leg"][0]["window"] == "track"
+    assert m["per_leg"][0]["samples"] == pytest.approx(LANE_M / 12.0 * RATE_HZ, abs=2)
+    assert m["cross_track_rms_m"] == pytest.approx(3.0, abs=0.01)
+    assert m["height_dev_max_m"] == pytest.approx(1.0, abs=0.01)
+    assert m["lane_gap_fraction_max"] == 0.0
+    # farther from its line than ACQUIRE_M (10 m) all along: never flown, all a gap
+    far = flight_metrics(_record(tmp_path / "far.tlog", offset_m=12.0, above_m=0.0,
+                                 airspeed_m_s=12.0, offboard=True))
+    assert far["legs_flown"] == 0 and far["cross_track_rms_m"] is None
+    assert far["lane_gap_fraction_max"] == 1.0 and far["per_leg"][0]["window"] is None
 
 
 def test_px4_numbering_has_no_home_item(tmp_path: Path) -> None:

@@ -3,8 +3,9 @@
 - `constraints_vs_wind.png`: the share of scenarios that kept every bound, and the worst
   metric/bound ratio (1 = on a bound), against the wind (the steady wind, or the turbulence
   when only that varies), one line per controller;
-- `controllers.png`: controller against controller on the same scenarios (every input the
-  same but the controller): the worst ratio of one against the other's;
+- `controllers.png`: controller against controller (TRMPC against plain MPC) on the same
+  scenarios (every input the same but the controller): the worst ratio of one against the
+  other's;
 - `mismatch.png`: the worst ratio against SIM_MASS_SCALE and SIM_AERO_SCALE, per controller.
 
 A picture whose axis does not vary in the campaign is not drawn (`draw` says which were).
@@ -85,20 +86,27 @@ def constraints_vs_wind(rows: Sequence[dict[str, Any]], path: Path) -> bool:
     return True
 
 
-def controllers(rows: Sequence[dict[str, Any]], path: Path) -> bool:
+def paired(rows: Sequence[dict[str, Any]]
+           ) -> dict[tuple[str, str], list[tuple[dict[str, Any], dict[str, Any]]]]:
+    """For each two controllers (in name order), the rows of the scenarios they both flew
+    with every other input the same, as (first's row, second's row)."""
     names = sorted({r["controller"] for r in rows})
-    if len(names) < 2:
-        return False
     others = [k for k in SCENARIO_KEYS if k != "controller"]
     by_inputs: dict[tuple[Any, ...], dict[str, dict[str, Any]]] = {}
     for r in rows:
         by_inputs.setdefault(tuple(r[k] for k in others), {})[r["controller"]] = r
-    pairs = list(itertools.combinations(names, 2))
+    return {(a, b): [(g[a], g[b]) for g in by_inputs.values() if a in g and b in g]
+            for a, b in itertools.combinations(names, 2)}
+
+
+def controllers(rows: Sequence[dict[str, Any]], path: Path) -> bool:
+    pairs = {k: v for k, v in paired(rows).items() if v}
+    if not pairs:
+        return False
     figure = _figure()
     fig = figure(figsize=(4.5 * len(pairs), 4.5))
     axes = np.atleast_1d(fig.subplots(1, len(pairs)))
-    for ax, (a, b) in zip(axes, pairs, strict=True):
-        both = [(g[a], g[b]) for g in by_inputs.values() if a in g and b in g]
+    for ax, ((a, b), both) in zip(axes, pairs.items(), strict=True):
         ua = _usage([p[0] for p in both])
         ub = _usage([p[1] for p in both])
         ax.scatter(ua, ub, s=16, alpha=0.7)
@@ -151,4 +159,4 @@ def draw(rows: Sequence[dict[str, Any]], folder: str | os.PathLike[str]) -> list
     return drawn
 
 
-__all__ = ["CLIP_USAGE", "draw"]
+__all__ = ["CLIP_USAGE", "draw", "paired"]

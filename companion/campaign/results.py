@@ -22,7 +22,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from companion.campaign.spec import SCENARIO_KEYS, Bounds, Scenario, label
+from companion.campaign.spec import PATH_KEYS, SCENARIO_KEYS, Bounds, Scenario, label
 from mission_io.atomic import replacing
 
 #: each bound's metric (the largest value over the judged legs)
@@ -186,7 +186,7 @@ def _fmt(value: Any, digits: int = 2) -> str:
 def summary(table: pa.Table, scenarios: Sequence[Scenario], varying: Sequence[str],
             bounds: Bounds) -> str:
     """The summary printed on stdout: a line per scenario, then the totals."""
-    keys = [k for k in varying if k not in ("parcel", "terrain", "mission")] or ["vehicle"]
+    keys = [k for k in varying if k not in PATH_KEYS] or ["vehicle"]
     data = table.to_pylist()
     header = ["#", "scenario", "outcome", "pass", "worst", "xtrack_rms_m", "h_dev_%",
               "gap_%", "failed bounds / reason"]

@@ -9,12 +9,15 @@ the ArduPilot (home at seq 0) and PX4 (no home) numberings need no translation.
 Judged legs: with camera triggering (DO_SET_CAM_TRIGG_DIST on ... off, a survey's lanes) the
 legs between the waypoints of each camera-on stretch; otherwise every leg between two
 consecutive NAV_WAYPOINTs. A leg is flown from the MISSION_ITEM_REACHED of its first waypoint
-to that of its last, and judged on the states in that window whose station along it is within
-its length — as the closed-loop tests judge lanes (tests/test_plane_survey.py: corridor 5 m,
-course within 45 degrees, 1 m bins). References: the leg's line (cross-track), its bearing
-(course over ground), the ramp between its waypoints' heights (paper Eq. 6-7), the last
-DO_CHANGE_SPEED before it (airspeed), level wings (roll) and the median throttle over all legs
-(the trim there). A leg whose window never opens is a whole gap.
+to that of its last — or, for a leg the autopilot did not fly (an offboard job, which holds the
+vehicle in MANUAL or OFFBOARD there, so no item is reached), from the first to the last state
+on it (within ACQUIRE_M of its line, flying along it) — and judged on the states in that window
+whose station along it is within its length — as the closed-loop tests judge lanes
+(tests/test_plane_survey.py: corridor 5 m, course within 45 degrees, 1 m bins). References:
+the leg's line (cross-track), its bearing (course over ground), the ramp between its
+waypoints' heights (paper Eq. 6-7), the last DO_CHANGE_SPEED before it (airspeed), level wings
+(roll) and the median throttle over all legs (the trim there). A leg whose window never opens
+is a whole gap.
 
 Time is the SITL's (ODOMETRY's time_usec; messages without a time field take that of the
 latest state before them), so the metrics of a lockstep run do not depend on the wall clock.
@@ -51,6 +54,10 @@ FRAME_TERRAIN = frozenset({10, 11})
 #: a lane's corridor and course tolerance for coverage, as the closed-loop tests have them
 CORRIDOR_M = 5.0
 ALONG_COURSE_DEG = 45.0
+#: an offboard job's leg (no MISSION_ITEM_REACHED: the autopilot did not fly it) is flown from
+#: the first to the last state on it: along it, flying along it, this close to its line (less
+#: than half the narrowest lane spacing of a survey, ~25 m at the paper's 59 m height)
+ACQUIRE_M = 10.0
 #: below this groundspeed the course is not judged (hover, the turn at a copter's waypoint)
 MIN_COURSE_SPEED_M_S = 1.0
 #: height above the ground below which the vehicle has touched down
@@ -256,6 +263,18 @@ def _window(reached: Sequence[tuple[float, int]], start: int, end: int
     return None if t1 is None else (t0, t1)
 
 
+def _track_window(t: FloatArray, along: FloatArray, across: FloatArray, course_err: FloatArray,
+                  moving: NDArray[np.bool_], length: float) -> tuple[float, float] | None:
+    """The leg's window from the track alone: its first and last state on the leg (within
+    ACQUIRE_M of its line, along it and flying along it); None if it never was."""
+    on = ((along >= 0.0) & (along <= length) & moving & (np.abs(across) <= ACQUIRE_M)
+          & (course_err <= ALONG_COURSE_DEG))
+    idx = np.flatnonzero(on)
+    if len(idx) < 2:
+        return None
+    return float(t[idx[0]]), float(t[idx[-1]])
+
+
 def _gap_fraction(along: FloatArray, across: FloatArray, course_err: FloatArray,
                   moving: NDArray[np.bool_], length: float) -> float:
     """The fraction of a leg's 1 m bins that the whole flight never passed within the
@@ -330,9 +349,15 @@ def flight_metrics(path: str | os.PathLike[str], *, terrain: str | None = None,
             "gap_fraction": _gap_fraction(along, across, course_err, moving, length)}
         per_leg.append(entry)
         window = _window(rec.reached, leg.start.seq, leg.end.seq)
+        source = "reached"
+        if window is None and not any(seq == leg.start.seq for _, seq in rec.reached):
+            # the autopilot's mission never reached the leg: an offboard job flew it (or not)
+            window, source = _track_window(t, along, across, course_err, moving,
+                                           length), "track"
         on = ((t >= window[0]) & (t <= window[1]) & (along >= 0.0) & (along <= length)
               if window is not None else np.zeros(len(t), dtype=bool))
-        entry.update(flown=window is not None, samples=int(np.count_nonzero(on)))
+        entry.update(flown=window is not None, window=source if window is not None else None,
+                     samples=int(np.count_nonzero(on)))
         if not np.any(on):
             continue
         judged |= on
