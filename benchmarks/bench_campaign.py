@@ -30,6 +30,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mission_io.atomic import write_text_atomic
 from mission_io.geo import LocalFrame
 from mission_io.mission import Mission, MissionItem
 from mission_io.waypoints import write_waypoints
@@ -176,8 +177,14 @@ def main() -> int:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "campaign.json"),
+                        help="where the JSON goes (also printed)")
     args = parser.parse_args()
-    print(json.dumps(run(args.seeds), indent=2))
+    text = json.dumps(run(args.seeds), indent=2)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out, text + "\n")
+    print(text)
     return 0
 
 
