@@ -6,10 +6,12 @@ plots, the progress bar; a rerun
 of the same spec and folder skips what is done (and reruns only a scenario whose result is
 gone, to the same row); the same spec in another folder gives the same table; a scenario whose
 SITL is killed is reported as an error (and rerun by a resume), not lost; one past its deadline
-has its processes killed and is reported as a timeout."""
+has its processes killed and is reported as a timeout; a lossy scenario runs through the
+relay and flies its mission."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import threading
@@ -252,3 +254,18 @@ def test_a_running_scheduler_takes_the_tasks(tmp_path: Path,
         assert cluster.scheduler.task_prefixes.keys() >= {"scenario"}
     (row,) = pq.read_table(tmp_path / "out" / "results.parquet").to_pylist()
     assert (row["outcome"], row["seed"], row["wind_m_s"]) == ("done", 3, 2.0)
+
+
+def test_a_lossy_scenario_runs_through_the_relay(tmp_path: Path) -> None:
+    text = ('[campaign]\ndeadline_s = 600\n[fixed]\nvehicle = "copter"\n'
+            'controller = "autopilot"\nmission = "copter.waypoints"\nseed = 1\nloss = 0.005\n')
+    spec = write_spec(tmp_path / "spec", text)
+    report = run_campaign(spec, tmp_path / "out", workers=1)
+    (row,) = report.table.to_pylist()
+    assert row["outcome"] == "done", row["reason"]
+    assert row["items_reached"] == row["items"] - 1  # the whole mission, through the losses
+    relay = json.loads((tmp_path / "out" / row["folder"] / "result.json").read_text())["relay"]
+    both = (relay["sitl_to_companion"], relay["companion_to_sitl"])
+    # the link ran through the relay both ways, and it dropped some of each
+    assert all(d["forwarded"] > 1000 and d["dropped"] > 0 for d in both)
+    assert row["datagrams_dropped"] == sum(d["dropped"] for d in both)
