@@ -3,10 +3,10 @@
 build's `companion run` flies; the plane's, rover's and quadrotor's offboard jobs are checked
 in test_campaign_spec.py); every row judged on the SITL's own recording; results.parquet,
 plots, the progress bar; a rerun of the same spec and folder skips what is done (and reruns
-only a scenario whose result is gone, to the same row); the same spec in another folder gives the same table; a scenario whose
-SITL is killed is reported as an error (and rerun by a resume), not lost; one past its deadline
-has its processes killed and is reported as a timeout; a lossy scenario runs through the
-relay and flies its mission."""
+only a scenario whose result is gone, to the same row); the same spec in another folder gives
+the same table; a scenario whose SITL is killed is reported as an error (and rerun by a
+resume), not lost; one past its deadline has its processes killed and is reported as a
+timeout; a lossy scenario runs through the relay and flies its mission."""
 
 from __future__ import annotations
 
