@@ -3,8 +3,13 @@
     sitl --vehicle plane|copter|rover4ws --autopilot ardupilot|px4 --connect URL [--sysid N]
          [--home LAT,LON,ALT[,HEADING]] [--wind SPEED,DIR --turbulence SIGMA]
          [--terrain FILE|parcel-f]
-         [--speedup K | --lockstep [--spin-ms MS]] [--seed N] [--record run.tlog]
-         [--param NAME=VALUE ...]
+         [--speedup K | --lockstep [--spin-ms MS]] [--clock-group HOST:PORT]
+         [--seed N] [--record run.tlog] [--param NAME=VALUE ...]
+    sitl clock-group --members N [--listen HOST:PORT] ...   (see sitl.clockgroup.cli)
+
+With --clock-group the vehicle steps one simulated time together with the other members of the
+group that `sitl clock-group` coordinates (docs/architecture.md, "One time for several
+vehicles"), and its --record tlog is stamped with simulated time.
 
 It prints one line saying what it is and where it talks, runs until Ctrl-C (SIGINT) or SIGTERM,
 then prints how long it ran. Exit status: 0 after a clean stop, 1 if the vehicle crashed
@@ -31,8 +36,9 @@ from sitl.autopilot.core import Autopilot, AutopilotSettings
 from sitl.autopilot.endpoint import RunResult, run_autopilot
 from sitl.autopilot.modes import Flavour, VehicleKind
 from sitl.clock import ClockSettings
+from sitl.clockgroup.member import parse_group_address
 from sitl.environment import GeoTiffTerrain, Terrain, WindParams, parcel_f_hillside
-from sitl.errors import SitlError, UsageError
+from sitl.errors import ClockGroupError, SitlError, UsageError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -105,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--spin-ms", type=float, default=0.0, metavar="MS",
                         help="lockstep: poll for the answer this long before blocking "
                              "(default 0: never; a poll keeps a core busy)")
+    parser.add_argument("--clock-group", metavar="HOST:PORT",
+                        help="step together with the other vehicles of the clock group "
+                             "whose coordinator (`sitl clock-group`) listens there")
     parser.add_argument("--seed", type=int, default=0, metavar="N")
     parser.add_argument("--record", metavar="FILE.tlog")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -188,7 +197,17 @@ def describe(settings: AutopilotSettings, url: str,
             f"{settings.system_id}, {where} ({pace})")
 
 
-async def _run(ap: Autopilot, url: str, record: str | None) -> RunResult | None:
+def clock_group_from_args(args: argparse.Namespace) -> tuple[str, int] | None:
+    if args.clock_group is None:
+        return None
+    try:
+        return parse_group_address(args.clock_group)
+    except ClockGroupError as exc:
+        raise UsageError(str(exc)) from None
+
+
+async def _run(ap: Autopilot, url: str, record: str | None,
+               group: tuple[str, int] | None = None) -> RunResult | None:
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
     assert task is not None
@@ -204,7 +223,7 @@ async def _run(ap: Autopilot, url: str, record: str | None) -> RunResult | None:
     result: RunResult | None = None
     try:
         result = await run_autopilot(
-            ap, url, tlog_path=record,
+            ap, url, tlog_path=record, clock_group=group,
             on_ready=lambda link: print(describe(ap.settings, url, link.local_address),
                                         flush=True))
     except asyncio.CancelledError:
@@ -217,16 +236,21 @@ async def _run(ap: Autopilot, url: str, record: str | None) -> RunResult | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "clock-group":
+        from sitl.clockgroup.cli import main as clock_group_main
+        return clock_group_main(argv[1:])
     try:
-        args = parse_args(sys.argv[1:] if argv is None else argv)
+        args = parse_args(argv)
         settings = settings_from_args(args)
+        group = clock_group_from_args(args)
         ap = Autopilot(settings)
     except (UsageError, SitlError, ValueError, OSError) as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2
     try:
-        asyncio.run(_run(ap, args.connect, args.record))
-    except LinkError as exc:
+        asyncio.run(_run(ap, args.connect, args.record, group))
+    except (LinkError, ClockGroupError) as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # a second Ctrl-C during shutdown

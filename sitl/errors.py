@@ -66,3 +66,8 @@ class RequestError(SitlError, ValueError):
 
 class UsageError(SettingsError):
     """Bad command-line input to `sitl`: one line on stderr, exit status 2."""
+
+
+class ClockGroupError(SitlError, ConnectionError):
+    """A clock group (`sitl clock-group`, `sitl --clock-group`) that cannot be joined: no
+    coordinator answered, it refused the member, or a datagram that is not its wire format."""

@@ -67,6 +67,7 @@ class Link:
         self._promiscuous = settings.promiscuous
         self._port: Port | None = None
         self._tlog: IO[bytes] | None = None
+        self._tlog_clock_us = settings.tlog_clock_us
         self._closed = False
         self._batch: list[bytes] | None = None  # collecting for send_many
         self._signing = settings.signing_key is not None
@@ -152,7 +153,8 @@ class Link:
         stats = self._stats
         stats.messages_out += 1
         if self._tlog is not None:
-            self._tlog.write(tlog_stamp())
+            self._tlog.write(tlog_stamp(None if self._tlog_clock_us is None
+                                        else self._tlog_clock_us()))
             self._tlog.write(buf)
         if self._batch is not None:
             self._batch.append(buf)
@@ -269,7 +271,8 @@ class Link:
             return
         stats.messages_in += 1
         if self._tlog is not None:
-            self._tlog.write(tlog_stamp())
+            self._tlog.write(tlog_stamp(None if self._tlog_clock_us is None
+                                        else self._tlog_clock_us()))
             self._tlog.write(msg.get_msgbuf())
         header = msg.get_header()
         src_system: int = header.srcSystem

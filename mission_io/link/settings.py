@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -52,6 +53,10 @@ class LinkSettings:
       `allow_unsigned_types` (by name, e.g. ``{"RADIO_STATUS"}`` from a SiK radio) let through.
       `signing_link_id` goes into our signatures.
     - `tlog_path`: record every message sent and received (overwritten if it exists).
+    - `tlog_clock_us`: the time each tlog record is stamped with, microseconds since the Unix
+      epoch; None (the default): the wall clock. A simulator in a clock group stamps with its
+      simulated time, so that the records of one simulated instant carry one stamp in every
+      vehicle's tlog, and runs are repeatable.
     - `promiscuous`: deliver messages addressed to other systems/components too.
     - `max_remotes`: udpin remote addresses / tcpin clients kept (newest kept for UDP).
     - `connect_timeout_s`, `reconnect_interval_s`: TCP client connect deadline and retry pace.
@@ -71,6 +76,7 @@ class LinkSettings:
     allow_unsigned: bool = False
     allow_unsigned_types: frozenset[str] = frozenset()
     tlog_path: str | None = None
+    tlog_clock_us: Callable[[], int] | None = None
     promiscuous: bool = False
     max_remotes: int = 16
     connect_timeout_s: float = 5.0
@@ -103,6 +109,8 @@ class LinkSettings:
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
+        if self.tlog_clock_us is not None and not callable(self.tlog_clock_us):
+            raise ValueError(f"tlog_clock_us must be callable or None, got {self.tlog_clock_us!r}")
         if not math.isfinite(self.spin_s) or not 0 <= self.spin_s <= 1.0:
             raise ValueError(f"spin_s must be in 0..1 s, got {self.spin_s!r}")
 

@@ -15,6 +15,7 @@ def open_tlog(path: str) -> IO[bytes]:
     return open(path, "wb", buffering=1 << 16)  # closed by Link._close
 
 
-def tlog_stamp() -> bytes:
-    """The record header for a message recorded now."""
-    return _TLOG_STAMP.pack(int(time.time() * 1e6))
+def tlog_stamp(now_us: int | None = None) -> bytes:
+    """The record header for a message recorded at `now_us` (us since the Unix epoch; None:
+    now, by the wall clock)."""
+    return _TLOG_STAMP.pack(int(time.time() * 1e6) if now_us is None else now_us)

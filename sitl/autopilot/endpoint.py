@@ -13,6 +13,11 @@ of wall time — every state waits for its answer (bounded by the lockstep timeo
 counted); with nobody answering (a ground station only) the loop runs at real time, until an
 answer to a published state arrives again.
 
+In a clock group (`group`, `sitl.clockgroup`) each step first waits, when the group's horizon
+is reached, for the slower members; pacing (real time, speed-up, lockstep) is then as above,
+so every member still waits for its own controller. The tlog is then stamped with simulated
+time (the Unix time of SYSTEM_TIME), the same stamp for the same instant on every vehicle.
+
 An exception out of `Autopilot.on_message` is a bug, not bad input (bad input is answered where
 it arises, with a NACK or a STATUSTEXT): it ends `serve()` with that exception.
 """
@@ -29,6 +34,7 @@ from mission_io.protocol.common import MISSION_MESSAGE_TYPES, Message
 from mission_io.protocol.drivers import ServerTimer
 from sitl.autopilot.core import Autopilot
 from sitl.clock import LockstepGate, RealTimePacer
+from sitl.clockgroup.member import GroupMember, open_member
 
 #: lockstep: a peer that answered a published state this recently (wall clock) is still there,
 #: so a missed answer does not drop the run to real time
@@ -49,23 +55,39 @@ class RunResult:
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
 
 
-def link_settings_for(ap: Autopilot, tlog_path: str | None = None) -> LinkSettings:
+def simulated_unix_us(ap: Autopilot) -> int:
+    """The vehicle's simulated time as SYSTEM_TIME.time_unix_usec says it (Unix us)."""
+    return round(ap.settings.unix_boot_s * 1e6) + ap.clock.time_usec
+
+
+def link_settings_for(ap: Autopilot, tlog_path: str | None = None,
+                      tlog_simulated: bool = False) -> LinkSettings:
+    """The SITL's link settings; `tlog_simulated`: stamp the tlog with simulated time."""
     return LinkSettings(system_id=ap.system_id, component_id=ap.component_id,
                         heartbeat=Heartbeat(**ap.heartbeat_fields(), mavlink_version=3),
-                        tlog_path=tlog_path)
+                        tlog_path=tlog_path,
+                        tlog_clock_us=(lambda: simulated_unix_us(ap)) if tlog_simulated
+                        else None)
 
 
 async def run_autopilot(ap: Autopilot, url: str, *, tlog_path: str | None = None,
                         on_ready: Callable[[Link], None] | None = None,
-                        until: Callable[[Autopilot], bool] | None = None) -> RunResult:
+                        until: Callable[[Autopilot], bool] | None = None,
+                        clock_group: tuple[str, int] | None = None) -> RunResult:
     """Run `ap` on a link to `url` until cancelled (or until `until(ap)` holds, checked
-    every step). Opening errors raise `LinkError`."""
-    async with open_link(url, link_settings_for(ap, tlog_path)) as link:
-        return await serve(ap, link, on_ready=on_ready, until=until)
+    every step), in the clock group at `clock_group` (HOST, PORT) if given. Opening errors
+    raise `LinkError`; a group that cannot be joined, `ClockGroupError`."""
+    async with open_link(url, link_settings_for(ap, tlog_path, clock_group is not None)) as link:
+        if clock_group is None:
+            return await serve(ap, link, on_ready=on_ready, until=until)
+        async with open_member(clock_group, ap.system_id, ap.settings.vehicle.value,
+                               round(ap.clock.dt_s * 1e6)) as group:
+            return await serve(ap, link, on_ready=on_ready, until=until, group=group)
 
 
 async def serve(ap: Autopilot, link: Link, *, on_ready: Callable[[Link], None] | None = None,
-                until: Callable[[Autopilot], bool] | None = None) -> RunResult:
+                until: Callable[[Autopilot], bool] | None = None,
+                group: GroupMember | None = None) -> RunResult:
     loop = asyncio.get_running_loop()
     clock = ap.clock
     lockstep = clock.settings.mode == "lockstep"
@@ -103,7 +125,11 @@ async def serve(ap: Autopilot, link: Link, *, on_ready: Callable[[Link], None] |
         if on_ready is not None:
             on_ready(link)
         try:
+            if group is not None:
+                await group.join(clock.time_usec)
             while until is None or not until(ap):
+                if group is not None and group.must_wait(clock.time_usec):
+                    await group.wait_for(clock.time_usec)
                 send_all(ap.step())
                 if gate is None:
                     await clock.pace()
@@ -129,6 +155,8 @@ async def serve(ap: Autopilot, link: Link, *, on_ready: Callable[[Link], None] |
                 elif clock.steps % 64 == 0:
                     await asyncio.sleep(0)  # let the link breathe between gated states
         finally:
+            if group is not None:
+                group.leave(clock.time_usec)
             mission_timer.cancel()
             ap.on_heartbeat_change = None
             ap.on_stamp = None
@@ -137,4 +165,4 @@ async def serve(ap: Autopilot, link: Link, *, on_ready: Callable[[Link], None] |
                      gate.answered if gate else 0, gate.missed if gate else 0)
 
 
-__all__ = ["RunResult", "run_autopilot", "serve"]
+__all__ = ["RunResult", "run_autopilot", "serve", "simulated_unix_us"]
