@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from benchmarks import (
+    bench_clock_group,
     bench_copter_mpc,
     bench_lockstep,
     bench_mapping,
@@ -53,6 +54,9 @@ def main() -> int:
         "copter_mpc": bench_copter_mpc.run(repeats=repeats,
                                            seconds=10.0 if args.quick else 40.0),
         "lockstep": bench_lockstep.run(2.0 if args.quick else 4.0, 1 if args.quick else 3),
+        # three SITLs in one clock group and alone: sim/wall ratio, CPU per process
+        "clock_group": bench_clock_group.run(3.0 if args.quick else 5.0,
+                                             1 if args.quick else 2),
         "param_fetch": bench_param_fetch.run(1 if args.quick else 3),
         # the companion's offboard runner: CPU per vehicle per simulated second
         "vehicle_runner": asyncio.run(bench_vehicle.run(20.0 if args.quick else 60.0)),
