@@ -469,17 +469,40 @@ def schedule(works: dict[str, VehicleWork], lanes: dict[LaneKey, LaneWork],
     return sorted(out, key=lambda seg: (seg.start_s, seg.vehicle))
 
 
-def _order(vehicle: str, keys: list[LaneKey], lanes: dict[LaneKey, LaneWork],
-           s: SplitSettings, first_side: str) -> VehicleWork:
+class _Estimates:
+    """Turn times and orders, each computed once per split (the cuts share them)."""
+
+    def __init__(self, lanes: dict[LaneKey, LaneWork], s: SplitSettings) -> None:
+        self.lanes = lanes
+        self.s = s
+        self._turns: dict[tuple[str, LaneKey, str, LaneKey], float] = {}
+        self._orders: dict[tuple[str, tuple[LaneKey, ...], str], VehicleWork] = {}
+
+    def turn_s(self, vehicle: str, a: LaneWork, side: str, b: LaneWork) -> float:
+        key = (vehicle, a.key, side, b.key)
+        if key not in self._turns:
+            self._turns[key] = turn_time_s(vehicle, a, side, b, self.s)
+        return self._turns[key]
+
+    def order(self, vehicle: str, keys: list[LaneKey], first_side: str) -> VehicleWork:
+        key = (vehicle, tuple(keys), first_side)
+        if key not in self._orders:
+            self._orders[key] = _order(vehicle, keys, self, first_side)
+        return self._orders[key]
+
+
+def _order(vehicle: str, keys: list[LaneKey], est: _Estimates, first_side: str
+           ) -> VehicleWork:
     """The vehicle's lanes parcel by parcel, each parcel's by `order.choose_order` on its
-    turn times; the first lane entered from `first_side` (the order is mirrored if needed)."""
+    turn times; the first lane entered from `first_side`."""
+    lanes = est.lanes
     out_keys: list[LaneKey] = []
     sides: list[str] = []
     side = first_side
     for parcel in sorted({k[0] for k in keys}):
         ls = [lanes[k] for k in sorted(keys) if k[0] == parcel]
         n = len(ls)
-        cost = {sd: np.array([[0.0 if i == j else turn_time_s(vehicle, ls[i], sd, ls[j], s)
+        cost = {sd: np.array([[0.0 if i == j else est.turn_s(vehicle, ls[i], sd, ls[j])
                                for j in range(n)] for i in range(n)]) for sd in SIDES}
         start_cost = {sd: np.zeros(n) + (0.0 if sd == side else 1e6) for sd in SIDES}
         best, _ = choose_order(n, cost, start_cost)
@@ -503,14 +526,15 @@ def split_work(lanes: Sequence[LaneWork], settings: SplitSettings | None = None
     fits = sorted(ln.key for ln in lanes if ln.rover_fits)
     best: tuple[tuple[float, int, int], CooperativePlan] | None = None
     candidates = 0
+    est = _Estimates(by_key, s)
     cuts = range(len(fits) + 1)
     for k, rover_first, sides in itertools.product(cuts, (True, False),
                                                    itertools.product(SIDES, SIDES)):
         rover_keys = fits[:k] if rover_first else fits[len(fits) - k:]
         copter_keys = sorted(set(fits) - set(rover_keys) | set(forced))
-        works = {"rover": _order("rover", rover_keys, by_key, s, sides[0]) if rover_keys
+        works = {"rover": est.order("rover", rover_keys, sides[0]) if rover_keys
                  else VehicleWork("rover", (), ()),
-                 "copter": _order("copter", copter_keys, by_key, s, sides[1]) if copter_keys
+                 "copter": est.order("copter", copter_keys, sides[1]) if copter_keys
                  else VehicleWork("copter", (), ())}
         segments = schedule(works, by_key, s)
         candidates += 1
