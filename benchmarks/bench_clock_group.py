@@ -10,6 +10,8 @@ Cases, each a fresh set of processes:
   group. Alone, each pair runs as fast as it can; grouped, all go at the pace of the slowest.
 - `realtime_grouped` / `realtime_alone`: real time, nobody answering: the group keeps real
   time (ratio ~1) and should cost little more CPU than three lone SITLs (nothing polls).
+- `*_quantum_20ms`: the group with `--quantum-ms 20` (one barrier per 50 Hz state instead of
+  per 100 Hz plant step): half the datagrams, up to 20 ms of simulated skew.
 
 CPU: each SITL and the coordinator from /proc/PID/stat (user + system), the controllers as
 this process's own CPU time, over the measured window (after a warm-up). The runs of all
@@ -36,8 +38,10 @@ from mission_io.link import Link, LinkSettings, open_link
 from mission_io.protocol.common import Message
 
 VEHICLES = (("plane", 1), ("rover4ws", 2), ("copter", 3))
-CASES = {"lockstep_grouped": (True, True), "lockstep_alone": (True, False),
-         "realtime_grouped": (False, True), "realtime_alone": (False, False)}
+#: case: (lockstep, quantum in ms; 0: no group)
+CASES = {"lockstep_grouped": (True, 10.0), "lockstep_grouped_quantum_20ms": (True, 20.0),
+         "lockstep_alone": (True, 0.0), "realtime_grouped": (False, 10.0),
+         "realtime_grouped_quantum_20ms": (False, 20.0), "realtime_alone": (False, 0.0)}
 WARMUP_S = 2.0
 STARTUP_S = 300.0
 
@@ -47,14 +51,16 @@ def _spawn(args: list[str], stdout: int = subprocess.DEVNULL) -> subprocess.Pope
                             stderr=subprocess.DEVNULL, text=True)
 
 
-async def _case(lockstep: bool, grouped: bool, measure_s: float) -> dict[str, Any]:
+async def _case(lockstep: bool, quantum_ms: float, measure_s: float) -> dict[str, Any]:
+    grouped = quantum_ms > 0
     procs: dict[str, subprocess.Popen[str]] = {}
     latest_us: dict[int, int] = {}
     try:
         group_args: list[str] = []
         if grouped:
             procs["coordinator"] = _spawn(["clock-group", "--members", "3", "--listen",
-                                           "127.0.0.1:0"], subprocess.PIPE)
+                                           "127.0.0.1:0", "--quantum-ms", f"{quantum_ms:g}"],
+                                          subprocess.PIPE)
             stdout = procs["coordinator"].stdout
             assert stdout is not None
             line = await asyncio.wait_for(asyncio.to_thread(stdout.readline), STARTUP_S)
@@ -120,8 +126,8 @@ def _median(runs: list[dict[str, Any]], key: str) -> dict[str, float]:
 def run(measure_s: float = 5.0, repeats: int = 2) -> dict[str, Any]:
     raw: dict[str, list[dict[str, Any]]] = {case: [] for case in CASES}
     for _ in range(repeats):
-        for case, (lockstep, grouped) in CASES.items():
-            raw[case].append(asyncio.run(_case(lockstep, grouped, measure_s)))
+        for case, (lockstep, quantum_ms) in CASES.items():
+            raw[case].append(asyncio.run(_case(lockstep, quantum_ms, measure_s)))
     out: dict[str, Any] = {"cpus": os.cpu_count(), "measure_s": measure_s,
                            "load_average_at_end": os.getloadavg()}
     for case, runs in raw.items():
