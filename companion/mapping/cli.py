@@ -2,6 +2,8 @@
 
     companion map synth --out cloud.laz [--parcel F] [--density 1500] [--seed 1]
     companion map build CLOUD --out DIR [--crs EPSG:CODE] [--boundary FILE]
+    companion map from-survey --tlog FILE --cloud CLOUD --terrain DEM|parcel-f --out DIR
+                              [--min-views 3] [--cell-m 1] [--camera rededge] [--build]
 
 Exit status 0 on success; 2 for bad input (the cloud, the boundary, the arguments), printed
 as one line naming the file and what is wrong, never a traceback.
@@ -21,6 +23,7 @@ import numpy as np
 
 from companion.mapping.errors import MappingError
 from mission_io.atomic import remove_pending
+from mission_io.errors import MissionIoError
 
 
 def add_map_commands(subparsers: Any) -> argparse.ArgumentParser:
@@ -70,6 +73,35 @@ def add_map_commands(subparsers: Any) -> argparse.ArgumentParser:
                    help="show progress bars (default: when stderr is a terminal)")
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.set_defaults(handler=_build)
+
+    p = sub.add_parser(
+        "from-survey", help="keep a cloud's points where a recorded survey's photos saw the "
+                            "ground (CAMERA_TRIGGER in a .tlog), optionally build its map",
+        description="Project each CAMERA_TRIGGER photo's footprint (position and attitude "
+                    "from GLOBAL_POSITION_INT and ATTITUDE) on the terrain, count the photos "
+                    "per ground cell, keep the cloud's points in cells seen by at least "
+                    "--min-views photos. Writes DIR/cloud.<suffix>, coverage.tif, coverage.png, "
+                    "coverage.json (and DIR/map/ with --build).")
+    p.add_argument("--tlog", required=True, help="the survey flight's .tlog")
+    p.add_argument("--cloud", required=True, help="the point cloud (LAS/LAZ, PLY, XYZ)")
+    p.add_argument("--terrain", required=True,
+                   help="the ground the footprints are projected on: a GeoTIFF DEM or "
+                        "'parcel-f' (the built-in hillside)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--min-views", type=int, default=3,
+                   help="photos a cell needs for its points to be kept (default 3)")
+    p.add_argument("--cell-m", type=float, default=1.0, help="coverage cell, m (default 1)")
+    p.add_argument("--camera", default="rededge", help="the survey camera (default rededge)")
+    p.add_argument("--sysid", type=int, default=None,
+                   help="the vehicle whose photos to use (default: the first that sent a "
+                        "CAMERA_TRIGGER)")
+    p.add_argument("--crs", default=None, help="the cloud's CRS, as for map build")
+    p.add_argument("--build", action="store_true",
+                   help="then build the map of the kept points into DIR/map/ (map build's "
+                        "defaults)")
+    p.add_argument("--no-pictures", action="store_true", help="skip the PNG pictures")
+    p.add_argument("--quiet", action="store_true", help="no summary")
+    p.set_defaults(handler=_from_survey)
     return parser
 
 
@@ -123,6 +155,34 @@ def _build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _from_survey(args: argparse.Namespace) -> int:
+    from companion.mapping.coverage import CoverageSettings
+    from companion.mapping.pipeline import MapSettings, map_file, write_map
+    from companion.mapping.survey_map import write_survey_map
+    from mission_io.camera import camera_named
+    from mission_io.terrain import open_terrain
+
+    settings = CoverageSettings(min_views=args.min_views, cell_m=args.cell_m)
+    result = write_survey_map(args.tlog, args.cloud, args.out, camera_named(args.camera),
+                              open_terrain(args.terrain), settings, args.sysid, args.crs,
+                              pictures=not args.no_pictures)
+    r = result.report
+    if not args.quiet:
+        print(f"{args.tlog}: {r.photos_used} of {r.triggers} photos used (system {r.sysid}); "
+              f"{r.points_kept} of {r.points_in} points kept ({100 * r.kept_fraction:.1f} %), "
+              f"{100 * r.seen_fraction:.1f} % of the cloud's cells seen by >= {r.min_views} "
+              f"photos; wrote {Path(args.out)}")
+    if args.build:
+        suffix = Path(args.cloud).suffix.lower()
+        kept = Path(args.out) / f"cloud{suffix}"
+        built = map_file(kept, MapSettings(pictures=not args.no_pictures), args.crs)
+        report = write_map(built, Path(args.out) / "map")
+        if not args.quiet:
+            print(f"{kept}: {report['rows_detected']} rows (mean length "
+                  f"{report['mean_row_length_m']:.1f} m); wrote {Path(args.out) / 'map'}")
+    return 0
+
+
 def _stopped(signum: int, frame: object) -> None:
     # Ctrl-C or SIGTERM: remove the half-written temp files and end at once. Unwinding instead
     # would go through the LAZ compressor's write callback, which turns the exception into a
@@ -148,7 +208,7 @@ def run_map_command(args: argparse.Namespace) -> int:
 def _run_handler(args: argparse.Namespace) -> int:
     try:
         return int(args.handler(args))
-    except MappingError as exc:
+    except (MappingError, MissionIoError) as exc:
         print(f"companion map: {exc}", file=sys.stderr)
         return 2
     except ValueError as exc:  # settings out of range (e.g. --density -1)

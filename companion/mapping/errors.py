@@ -36,3 +36,7 @@ class NoRowsError(MappingError):
 
 class BoundaryError(MappingError):
     """A parcel boundary file that cannot be read or does not fit the cloud."""
+
+
+class SurveyLogError(MappingError):
+    """A survey log (.tlog) that cannot be read or holds no usable photo."""
