@@ -4,6 +4,7 @@
     companion map synth ...     synthetic vineyard point clouds (with ground truth)
     companion map build ...     point cloud -> rows -> light meshes -> occupancy map
     companion plan ...          the 4WS rover's route through a map (lanes, turns, reference)
+    companion report METRICS    the self-contained offline report.html of a metrics.json
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Sequence
 
 from companion.mapping.cli import add_map_commands, run_map_command
 from companion.planning.cli import add_plan_command, run_plan_command
+from companion.report.cli import add_report_command, run_report_command
 from companion.run import add_run_command, run_command
 from mission_io.cliargs import OneLineParser, attach_negative_values
 
@@ -27,6 +29,7 @@ def _parser() -> argparse.ArgumentParser:
     add_run_command(sub)
     add_map_commands(sub)
     add_plan_command(sub)
+    add_report_command(sub)
     return parser
 
 
@@ -39,6 +42,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_plan_command(args)
     if args.command == "run":
         return run_command(args)
+    if args.command == "report":
+        return run_report_command(args)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 
