@@ -1,38 +1,109 @@
-# The demo as services (not run in CI: the CI machine has no Docker engine). Today: one SITL per
-# vehicle, each an autopilot a ground station (Mission Planner, QGroundControl, MAVProxy) or
-# `mission-io upload` can connect to on its UDP port, plus the standalone mission server.
-# The companion services (guidance, MPC loops, planners) join here as they are built.
-x-python: &python
-  image: python:3.11-slim
-  working_dir: /app
+# The cooperative demo as services, all from the project's one Dockerfile, wired by service
+# names: one simulated autopilot (`sitl`) and one companion computer (`companion run`) per
+# vehicle, the one-shot steps between them, and the coordinator. Files pass through the shared
+# volume /demo-out (the same folder `companion demo` writes); MAVLink goes over UDP between a
+# companion and its vehicle's SITL, as it goes over a serial or Ethernet link on real hardware
+# (README: "docker-compose.yml and real hardware").
+#
+#   docker compose up        (needs a Docker engine; CI has none, tests/test_compose.py checks
+#                             that every command below exists in the package)
+#
+# Not everything runs end to end yet: services marked `x-coming` name a command that is still
+# being built (the test checks that it does not exist yet, and fails once it does, so that the
+# mark is removed), and `x-needs` says which input comes from such a service.
+
+x-image: &image
+  build: .
+  image: vineyard-companion
   volumes:
-    - .:/app
+    - demo-out:/demo-out
 
 services:
-  plane:
-    <<: *python
-    command: >
-      sh -c "pip install --quiet --no-cache-dir /app &&
-             sitl --vehicle plane --autopilot ardupilot --sysid 1 --terrain parcel-f
-                  --connect udpin:0.0.0.0:14550"
+  # --- the simulated vehicles: what the autopilot board is on real hardware --------------
+  # Each listens for its companion on UDP; the ports are also published on the host's
+  # loopback for Mission Planner / QGroundControl / MAVProxy.
+  sitl-plane:
+    <<: *image
+    command: ["sitl", "--vehicle", "plane", "--autopilot", "ardupilot", "--sysid", "1",
+              "--terrain", "parcel-f", "--lockstep", "--connect", "udpin:0.0.0.0:14550"]
     ports: ["127.0.0.1:14550:14550/udp"]
-  copter:
-    <<: *python
-    command: >
-      sh -c "pip install --quiet --no-cache-dir /app &&
-             sitl --vehicle copter --autopilot px4 --sysid 2 --terrain parcel-f
-                  --connect udpin:0.0.0.0:14560"
+  sitl-copter:
+    <<: *image
+    command: ["sitl", "--vehicle", "copter", "--autopilot", "px4", "--sysid", "2",
+              "--terrain", "parcel-f", "--lockstep", "--connect", "udpin:0.0.0.0:14560"]
     ports: ["127.0.0.1:14560:14560/udp"]
-  rover:
-    <<: *python
-    command: >
-      sh -c "pip install --quiet --no-cache-dir /app &&
-             sitl --vehicle rover4ws --autopilot ardupilot --sysid 3 --terrain parcel-f
-                  --connect udpin:0.0.0.0:14570"
+  sitl-rover:
+    <<: *image
+    command: ["sitl", "--vehicle", "rover4ws", "--autopilot", "ardupilot", "--sysid", "3",
+              "--terrain", "parcel-f", "--lockstep", "--connect", "udpin:0.0.0.0:14570"]
     ports: ["127.0.0.1:14570:14570/udp"]
-  mission-server:
-    <<: *python
-    command: >
-      sh -c "pip install --quiet --no-cache-dir /app &&
-             mission-io serve --listen udpin:0.0.0.0:14580"
-    ports: ["127.0.0.1:14580:14580/udp"]
+
+  # --- phase 1: the survey ------------------------------------------------------------------
+  survey:
+    <<: *image
+    command: ["mission-io", "survey", "/app/data/parcel_f.geojson", "--camera", "rededge",
+              "--height-m", "150", "--terrain", "parcel-f",
+              "--out", "/demo-out/survey.waypoints"]
+  companion-plane:
+    <<: *image
+    command: ["companion", "run", "--vehicle", "plane", "--connect", "udpout:sitl-plane:14550",
+              "--mission", "/demo-out/survey.waypoints", "--terrain", "parcel-f",
+              "--out", "/demo-out/plane"]
+    depends_on:
+      sitl-plane: {condition: service_started}
+      survey: {condition: service_completed_successfully}
+
+  # --- phase 2: the map, from what the survey's photos saw -------------------------------------
+  cloud:
+    <<: *image
+    command: ["companion", "map", "synth", "--out", "/demo-out/parcel_f.laz",
+              "--density", "150", "--seed", "1"]
+  map:
+    <<: *image
+    command: ["companion", "map", "from-survey", "--tlog", "/demo-out/plane/run.tlog",
+              "--cloud", "/demo-out/parcel_f.laz", "--terrain", "parcel-f",
+              "--out", "/demo-out/seen", "--build"]
+    depends_on:
+      companion-plane: {condition: service_completed_successfully}
+      cloud: {condition: service_completed_successfully}
+
+  # --- phase 3: the rover and the quadrotor in the rows -----------------------------------------
+  field-plan:
+    <<: *image
+    # today the rover's route through every lane; the coordinator will share the lanes
+    command: ["companion", "plan", "--vehicle", "rover4ws", "--map", "/demo-out/seen/map",
+              "--out", "/demo-out/field"]
+    depends_on:
+      map: {condition: service_completed_successfully}
+  companion-rover:
+    <<: *image
+    command: ["companion", "run", "--vehicle", "rover4ws", "--connect",
+              "udpout:sitl-rover:14570", "--mission", "/demo-out/field/route.waypoints",
+              "--map", "/demo-out/seen/map", "--terrain", "/demo-out/seen/map/dem.tif",
+              "--out", "/demo-out/rover"]
+    depends_on:
+      sitl-rover: {condition: service_started}
+      field-plan: {condition: service_completed_successfully}
+  companion-copter:
+    <<: *image
+    command: ["companion", "run", "--vehicle", "copter", "--connect",
+              "udpout:sitl-copter:14560", "--mission", "/demo-out/field/copter.waypoints",
+              "--terrain", "/demo-out/seen/map/dem.tif", "--out", "/demo-out/copter"]
+    x-needs: "/demo-out/field/copter.waypoints: the quadrotor's share of the lanes, written by
+      the coordinator (companion demo)"
+    depends_on:
+      sitl-copter: {condition: service_started}
+      coordinator: {condition: service_started}
+
+  # --- the coordinator ------------------------------------------------------------------------
+  coordinator:
+    <<: *image
+    x-coming: "companion demo (issue 11): shares the lanes between the rover and the
+      quadrotor (field/*.waypoints), checks their tracks never share a headland, and writes
+      /demo-out/metrics.json and report.html (companion report) from every vehicle's outputs"
+    command: ["companion", "demo", "--out", "/demo-out", "--phases", "field", "--seed", "1"]
+    depends_on:
+      map: {condition: service_completed_successfully}
+
+volumes:
+  demo-out:
