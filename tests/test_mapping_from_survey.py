@@ -227,23 +227,32 @@ def test_a_banked_photo_is_skipped_and_a_tilted_one_moves_its_footprint() -> Non
     assert 8.0 < shift < 14.0
 
 
-def test_cli_writes_the_kept_cloud_and_the_coverage(survey: Survey, cloud_file: Path,
+def test_cli_writes_the_kept_cloud_the_coverage_and_the_map(survey: Survey, cloud_file: Path,
                                                     tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     tlog = write_tlog(survey.flight, tmp_path / "survey.tlog")
     out = tmp_path / "out"
     assert companion_main(["map", "from-survey", "--tlog", str(tlog), "--cloud",
-                           str(cloud_file), "--terrain", "parcel-f", "--out", str(out)]) == 0
+                           str(cloud_file), "--terrain", "parcel-f", "--out", str(out),
+                           "--build", "--no-pictures"]) == 0
     summary = json.loads((out / "coverage.json").read_text())
     assert summary["photos_used"] == len(survey.lane_of)
     assert summary["min_views"] == 3
     kept = read_cloud(out / "cloud.laz")
     assert kept.n_points == summary["points_kept"] > 0
-    assert (out / "coverage.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (out / "coverage.png").exists()  # --no-pictures
+    built = json.loads((out / "map" / "report.json").read_text())
+    assert built["points_in"] == kept.n_points and built["rows_detected"] == 16
+    assert (out / "map" / "dem.tif").is_file()
     import rasterio
     with rasterio.open(out / "coverage.tif") as tif:
         assert tif.read(1).max() >= 3
     assert "photos used" in capsys.readouterr().out
+    # and with its picture
+    assert companion_main(["map", "from-survey", "--tlog", str(tlog), "--cloud",
+                           str(cloud_file), "--terrain", "parcel-f", "--out", str(out),
+                           "--quiet"]) == 0
+    assert (out / "coverage.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_cli_bad_input_is_one_line_and_exit_2(cloud_file: Path, tmp_path: Path,
