@@ -97,5 +97,5 @@ def test_a_photo_without_telemetry_around_it_is_skipped(tmp_path: Path) -> None:
 
 
 def test_a_missing_file_is_an_error_naming_it(tmp_path: Path) -> None:
-    with pytest.raises(SurveyLogError, match="nope.tlog: no such file"):
+    with pytest.raises(SurveyLogError, match=r"nope\.tlog: no such file"):
         read_survey_photos(tmp_path / "nope.tlog")
