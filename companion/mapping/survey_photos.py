@@ -2,8 +2,7 @@
 and how it was pointed when it fired.
 
 A `.tlog` is what Mission Planner, MAVProxy and our links record: every message's bytes after
-a big-endian uint64 of UNIX microseconds (docs: mission_io.link.tlog). pymavlink's log reader
-(`mavutil.mavlink_connection` on a file) parses it.
+a big-endian uint64 of UNIX microseconds; `mission_io.link.tlog_reader` reads it back.
 
 Per photo (CAMERA_TRIGGER, common.xml: time_usec, "UNIX Epoch time or time since system boot"
 and seq) the camera's position and attitude are interpolated at that time from the vehicle's
@@ -25,9 +24,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.mapping.errors import SurveyLogError
+from mission_io.link.tlog_reader import read_tlog
 
 __all__ = ["Photo", "SurveyPhotos", "read_survey_photos"]
 
+_WANTED = frozenset({"CAMERA_TRIGGER", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME"})
 #: CAMERA_TRIGGER.time_usec above this is UNIX time (2001-09-09), below it time since boot
 _UNIX_USEC_FLOOR = 1.0e15
 
@@ -92,30 +93,23 @@ def read_survey_photos(path: str | Path, sysid: int | None = None, max_gap_s: fl
                        ) -> SurveyPhotos:
     """The photos of `path` (module docstring): of `sysid`, by default the first system that
     sent a CAMERA_TRIGGER. SurveyLogError for a file that cannot be read or holds no photo."""
-    from pymavlink import mavutil
-
     name = str(path)
     if not Path(path).is_file():
         raise SurveyLogError(name, "no such file")
     if not (math.isfinite(max_gap_s) and max_gap_s > 0):
         raise ValueError(f"max_gap_s must be > 0, got {max_gap_s!r}")
-    try:
-        log = mavutil.mavlink_connection(name, dialect="ardupilotmega", robust_parsing=True)
-    except OSError as exc:
-        raise SurveyLogError(name, f"cannot read: {exc.strerror or exc}") from None
-    wanted = ["CAMERA_TRIGGER", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME"]
     triggers: dict[int, list[tuple[int, int]]] = {}
     attitude: dict[int, list[tuple[float, ...]]] = {}
     position: dict[int, list[tuple[float, ...]]] = {}
     clock: dict[int, list[tuple[float, float]]] = {}
     order: list[int] = []
     try:
-        while True:
-            msg = log.recv_match(type=wanted)
-            if msg is None:
-                break
-            src = msg.get_srcSystem()
+        for record in read_tlog(path):
+            msg = record.message
             kind = msg.get_type()
+            if kind not in _WANTED:
+                continue
+            src = msg.get_srcSystem()
             if kind == "CAMERA_TRIGGER":
                 if src not in triggers:
                     order.append(src)
@@ -126,11 +120,11 @@ def read_survey_photos(path: str | Path, sysid: int | None = None, max_gap_s: fl
             elif kind == "GLOBAL_POSITION_INT":
                 position.setdefault(src, []).append(
                     (msg.time_boot_ms / 1e3, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1e3))
-            elif kind == "SYSTEM_TIME" and msg.time_unix_usec > 0:
+            elif msg.time_unix_usec > 0:  # SYSTEM_TIME
                 clock.setdefault(src, []).append((msg.time_unix_usec / 1e6,
                                                   msg.time_boot_ms / 1e3))
-    finally:
-        log.close()
+    except OSError as exc:
+        raise SurveyLogError(name, f"cannot read: {exc.strerror or exc}") from None
     if not triggers:
         raise SurveyLogError(name, "no CAMERA_TRIGGER in the log (was the camera triggered: "
                                    "DO_SET_CAM_TRIGG_DIST?)")
