@@ -17,6 +17,7 @@ from pathlib import Path
 
 from benchmarks import (
     bench_copter_mpc,
+    bench_coverage,
     bench_lockstep,
     bench_mapping,
     bench_mission_transfer,
@@ -57,6 +58,8 @@ def main() -> int:
         # the companion's offboard runner: CPU per vehicle per simulated second
         "vehicle_runner": asyncio.run(bench_vehicle.run(20.0 if args.quick else 60.0)),
         # map build at full Parcel F density (~17 M points); --quick: one reduced density
+        # map from-survey: footprints, views per cell, points kept (CPU time)
+        "coverage": bench_coverage.run(150.0 if args.quick else 1500.0),
         "mapping": bench_mapping.run((150.0,) if args.quick else (375.0, 750.0, 1500.0)),
         # the rover's RRT* next to OMPL's RRTstar and without its quartile bins; DWA; route
         "planning": bench_planning.run(quick=args.quick),
