@@ -31,8 +31,10 @@ from companion.mapping.coverage import (
 )
 from companion.mapping.geo import WGS84, transformer
 from companion.mapping.pipeline import MapSettings, build_map
-from companion.mapping.survey_map import SurveyFilter, filter_by_survey
+from companion.mapping.survey_map import SurveyFilter, filter_by_survey, map_phase
 from companion.mapping.survey_photos import Photo, read_survey_photos
+from companion.report.html import render_report
+from companion.report.metrics import Metrics
 from mission_io.camera import camera_named
 from mission_io.cli import main as mission_io_main
 from mission_io.terrain import ParcelFHillside
@@ -253,6 +255,14 @@ def test_cli_writes_the_kept_cloud_the_coverage_and_the_map(survey: Survey, clou
                            str(cloud_file), "--terrain", "parcel-f", "--out", str(out),
                            "--quiet"]) == 0
     assert (out / "coverage.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the demo's phase 2 for the report
+    phase = map_phase(out, tmp_path)
+    by_name = {m.name: m for m in phase.metrics}
+    assert by_name["rows_detected"].passed and by_name["rows_detected"].value == 16
+    assert by_name["cells_seen_fraction"].value == summary["seen_fraction"]
+    assert [i.file for i in phase.images] == ["out/coverage.png"]
+    page = render_report(Metrics("demo", (phase,)), tmp_path)
+    assert page.count("data:image/png;base64,") == 1
 
 
 def test_cli_bad_input_is_one_line_and_exit_2(cloud_file: Path, tmp_path: Path,

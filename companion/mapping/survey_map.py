@@ -33,11 +33,12 @@ from companion.mapping.coverage import (
 )
 from companion.mapping.errors import EmptyCloudError, MappingError
 from companion.mapping.survey_photos import SurveyPhotos, read_survey_photos
+from companion.report.metrics import Bound, Image, Metric, Phase
 from mission_io.atomic import replacing, write_text_atomic
 from mission_io.camera import Camera
 from mission_io.terrain import Terrain
 
-__all__ = ["SurveyMapReport", "filter_by_survey", "write_survey_map"]
+__all__ = ["SurveyMapReport", "filter_by_survey", "map_phase", "write_survey_map"]
 
 
 @dataclass(frozen=True)
@@ -146,3 +147,40 @@ def write_survey_map(tlog: str | Path, cloud_path: str | Path, out_dir: str | Pa
     write_text_atomic(out / "coverage.json",
                       json.dumps(result.report.as_json(), indent=2) + "\n")
     return result
+
+
+def map_phase(out_dir: str | Path, base_dir: str | Path, expected_rows: int = 16) -> Phase:
+    """The demo's phase 2 for `companion.report`: what the survey saw and the map built from
+    it, read from a `write_survey_map` directory built with ``--build`` (coverage.json and
+    map/report.json); the pictures that exist, as paths relative to `base_dir` (the metrics
+    file's folder). Bounds: the paper's Parcel F map (Mammarella et al. 2022, §3: 16 rows
+    detected, 98.6 % volume reduction against the cloud); the share of the cloud's cells seen by
+    min_views photos is information (a bad survey lowers it, and the rows then fail)."""
+    out = Path(out_dir)
+    base = Path(base_dir)
+    try:
+        seen = json.loads((out / "coverage.json").read_text())
+        built = json.loads((out / "map" / "report.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise MappingError(str(out), f"not a from-survey --build folder: {exc}") from None
+    paper = "Mammarella et al. 2022, §3 (Parcel F)"
+    metrics = (
+        Metric("photos_used", float(seen["photos_used"]), "", "survey photos used"),
+        Metric("cells_seen_fraction", float(seen["seen_fraction"]), "",
+               f"share of the cloud's cells in >= {seen['min_views']} photos"),
+        Metric("points_kept_fraction", float(seen["kept_fraction"]), "",
+               "share of the cloud's points kept"),
+        Metric("rows_detected", float(built["rows_detected"]), "", "vine rows detected",
+               Bound("==", float(expected_rows), paper)),
+        Metric("mean_row_length_m", float(built["mean_row_length_m"]), "m", "mean row length"),
+        Metric("reduction_percent", float(built["reduction_percent"]), "%",
+               "mesh size against the cloud's", Bound(">=", 98.6, paper)),
+    )
+    images = [Image(str((out / name).resolve().relative_to(base.resolve())), caption)
+              for name, caption in (("coverage.png", "photos per ground cell"),
+                                    ("map/rows_top.png", "rows detected"),
+                                    ("map/occupancy.png", "occupancy map"))
+              if (out / name).is_file()]
+    return Phase("map", "Map from the survey", f"{seen['photos_used']} photos of "
+                 f"{seen['triggers']} used; {built['rows_detected']} rows.", metrics,
+                 tuple(images))
