@@ -16,6 +16,7 @@ import os
 import select
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -104,6 +105,13 @@ class _Pipe:
                     return message
 
 
+_LAUNCHER = (
+    "import os, sys\n"
+    "r, w = int(sys.argv[1]), int(sys.argv[2])\n"
+    "os.dup2(r, 3); os.dup2(w, 4); os.close(r); os.close(w)\n"
+    "os.execv(sys.argv[3], sys.argv[3:])\n")
+
+
 def _high(fds: tuple[int, int]) -> tuple[int, int]:
     """The pipe's ends moved to fds >= 10, so that putting them on 3 and 4 in the child
     cannot close one with the other."""
@@ -125,15 +133,12 @@ def visit(url: str, width: int = 1200, height: int = 1600, timeout_s: float = 60
     args = [*FLAGS, f"--user-data-dir={profile}", f"--window-size={width},{height}",
             "--remote-debugging-pipe", "about:blank"]
 
-    def pipe_on_3_and_4() -> None:  # in the child, before exec: dup2 clears close-on-exec
-        os.dup2(to_child_r, 3)
-        os.dup2(from_child_w, 4)
-
-    # close_fds=False: Python's own fds are close-on-exec anyway (PEP 446); closing the rest
-    # would happen after preexec_fn and take 3 and 4 with it
+    # a two-line launcher puts the pipe's ends on fds 3 and 4, where chromium reads and writes
+    # its DevTools messages, and execs it (no preexec_fn: not safe with threads)
     proc = subprocess.Popen(
-        [CHROMIUM, *args], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL, close_fds=False, preexec_fn=pipe_on_3_and_4)
+        [sys.executable, "-c", _LAUNCHER, str(to_child_r), str(from_child_w), CHROMIUM, *args],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        pass_fds=(to_child_r, from_child_w))
     os.close(to_child_r)
     os.close(from_child_w)
     pipe = _Pipe(to_child_w, from_child_r)
