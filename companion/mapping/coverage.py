@@ -35,6 +35,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -145,10 +146,10 @@ class _NoIntersection(Exception):
     """The fixed-point iteration did not settle (the ground too steep for the ray)."""
 
 
-def _follow_rays(east: float, north: float, alt_m: float, rays: FloatArray, to_geo: object,
+def _follow_rays(east: float, north: float, alt_m: float, rays: FloatArray, to_geo: Any,
                  ground: GroundHeights, tolerance_m: float, max_iterations: int) -> FloatArray:
     """(4, 2) east/north frame points where the NED `rays` from the camera meet the ground."""
-    lon, lat = to_geo.transform(east, north)  # type: ignore[attr-defined]
+    lon, lat = to_geo.transform(east, north)
     below = float(np.asarray(ground(np.array([lat]), np.array([lon])))[0])
     if alt_m <= below:
         raise _NoIntersection
@@ -156,7 +157,7 @@ def _follow_rays(east: float, north: float, alt_m: float, rays: FloatArray, to_g
     for _ in range(max_iterations):
         pe = east + t * rays[:, 1]
         pn = north + t * rays[:, 0]
-        lon_p, lat_p = to_geo.transform(pe, pn)  # type: ignore[attr-defined]
+        lon_p, lat_p = to_geo.transform(pe, pn)
         heights = np.asarray(ground(np.asarray(lat_p), np.asarray(lon_p)), float)
         t_next = (alt_m - heights) / rays[:, 2]
         if np.any(t_next <= 0) or not np.all(np.isfinite(t_next)):
