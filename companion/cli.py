@@ -5,6 +5,7 @@
     companion map build ...     point cloud -> rows -> light meshes -> occupancy map
     companion plan ...          the 4WS rover's route through a map (lanes, turns, reference)
     companion campaign SPEC.toml --out DIR   many closed-loop scenarios on Dask: table, plots
+    companion report METRICS    the self-contained offline report.html of a metrics.json
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from collections.abc import Sequence
 from companion.campaign.cli import add_campaign_command, run_campaign_command
 from companion.mapping.cli import add_map_commands, run_map_command
 from companion.planning.cli import add_plan_command, run_plan_command
+from companion.report.cli import add_report_command, run_report_command
 from companion.run import add_run_command, run_command
 from mission_io.cliargs import OneLineParser, attach_negative_values
 
@@ -30,6 +32,7 @@ def _parser() -> argparse.ArgumentParser:
     add_map_commands(sub)
     add_plan_command(sub)
     add_campaign_command(sub)
+    add_report_command(sub)
     return parser
 
 
@@ -44,6 +47,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_command(args)
     if args.command == "campaign":
         return run_campaign_command(args)
+    if args.command == "report":
+        return run_report_command(args)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 
