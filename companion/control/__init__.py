@@ -1,5 +1,6 @@
 """The companion's controllers: the flying wing's tube-based robust MPC (TRMPC) and its plain
-MPC baseline, on the companion's own CasADi model (`docs/control.md`).
+MPC baseline, on the companion's own CasADi model (`docs/control.md`); the 4WS rover's
+steering law and wheel-speed QP (`docs/rover_control.md`).
 
 Design once (offline, cached on disk), then one call per control step::
 
@@ -7,7 +8,16 @@ Design once (offline, cached on disk), then one call per control step::
     inputs, status = controller.control(state, FlightReference(12.0, altitude_m, yaw_rad))
 
 `state` is the 12-vector documented in `companion.control.flying_wing` (velocities relative
-to the air); `inputs` are (throttle, elevator_rad, aileron_rad).
+to the air); `inputs` are (throttle, elevator_rad, aileron_rad). The rover::
+
+    rover = RoverController(RoverReference.from_arrays(t, x, y, theta, v, curvature))
+    command, status = rover.step(RoverState(time_s, x, y, theta, v, yaw_rate, d_f, d_r))
+    message = actuator_control_target(command, time_usec)
+
+The quadrotor's linear MPC on its own CasADi model (`docs/control_copter.md`)::
+
+    controller = CopterController.build(trajectory=reference.trajectory)
+    command, status = controller.control(state, time_s)   # state: `quadrotor` 12-vector
 """
 
 from companion.control.controller import (
@@ -16,6 +26,16 @@ from companion.control.controller import (
     FlyingWingController,
     ReferenceShaping,
     wrap_angle,
+)
+from companion.control.copter_mpc import (
+    CopterCommand,
+    CopterConstraintSettings,
+    CopterController,
+    CopterDesign,
+    CopterMpcSettings,
+    CopterPlanSource,
+    CopterStatus,
+    design_copter,
 )
 from companion.control.design import (
     ConstraintSettings,
@@ -37,6 +57,19 @@ from companion.control.errors import (
 from companion.control.flying_wing import FlyingWingParams, FlyingWingPlant, air_relative
 from companion.control.mpc import PlanSource, SubsystemStatus
 from companion.control.qp import QpStatus
+from companion.control.quadrotor import QuadrotorParams, QuadrotorPlant
+from companion.control.rover import (
+    RoverController,
+    RoverControllerSettings,
+    RoverState,
+    RoverStatus,
+)
+from companion.control.rover_command import RoverCommand, actuator_control_target
+from companion.control.rover_geometry import RoverGeometry
+from companion.control.rover_reference import RoverReference
+from companion.control.rover_steering import SteeringGains
+from companion.control.rover_wheels import WheelMode, WheelQpSettings, WheelSpeedQp
+from companion.control.trajectory import FlatTrajectory
 
 __all__ = [
     "ConstraintSettings",
@@ -45,7 +78,15 @@ __all__ = [
     "ControlStatus",
     "ControllerDesign",
     "ControllerSettings",
+    "CopterCommand",
+    "CopterConstraintSettings",
+    "CopterController",
+    "CopterDesign",
+    "CopterMpcSettings",
+    "CopterPlanSource",
+    "CopterStatus",
     "EmptySetError",
+    "FlatTrajectory",
     "FlightReference",
     "FlyingWingController",
     "FlyingWingParams",
@@ -55,12 +96,27 @@ __all__ = [
     "ModelDesignSettings",
     "PlanSource",
     "QpStatus",
+    "QuadrotorParams",
+    "QuadrotorPlant",
     "ReferenceShaping",
+    "RoverCommand",
+    "RoverController",
+    "RoverControllerSettings",
+    "RoverGeometry",
+    "RoverReference",
+    "RoverState",
+    "RoverStatus",
+    "SteeringGains",
     "SubsystemStatus",
     "TrimError",
+    "WheelMode",
+    "WheelQpSettings",
+    "WheelSpeedQp",
     "WindModel",
+    "actuator_control_target",
     "air_relative",
     "design_controller",
+    "design_copter",
     "design_model",
     "wrap_angle",
 ]
