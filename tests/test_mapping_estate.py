@@ -244,6 +244,11 @@ def test_the_report_says_tiles_workers_and_stage_times(
     assert workers["scheduler"] == "local" and workers["count"] == 2
     for worker in workers["per_worker"].values():
         assert worker["peak_rss_mb"] > 0.0
+    # the peak per stage (each worker's high-water mark reset after every stage): the
+    # workers' peak is the largest of them
+    by_stage = workers["peak_rss_mb_by_stage"]
+    assert set(by_stage) == {"split", "tile_dems", "tile_rows", "row_points", "meshes"}
+    assert max(by_stage.values()) == pytest.approx(workers["peak_rss_mb_max"])
     for stage in ("split", "tile_dems", "tile_rows", "stitch", "row_points", "meshes",
                   "occupancy", "corridors", "write"):
         assert stage in report["timings_s"], stage

@@ -297,7 +297,8 @@ def _crop_box(dem: Dem, xmin: float, ymin: float, xmax: float, ymax: float) -> D
 
 
 class _Stages:
-    """Runs one stage's tasks with a progress bar; keeps the tasks' CPU and wall times."""
+    """Runs one stage's tasks with a progress bar; keeps the tasks' CPU and wall times and
+    each worker's peak RSS in the stage (the high-water mark is reset after each stage)."""
 
     def __init__(self, client: Any, clock: StageClock, progress: bool) -> None:
         self.client = client
@@ -306,6 +307,8 @@ class _Stages:
         self.cpu_s: dict[str, float] = {}
         self.wall_max_s: dict[str, float] = {}
         self.tasks: dict[str, int] = {}
+        #: per stage, per worker address: its peak RSS (MB) during the stage
+        self.peak_rss_mb: dict[str, dict[str, float]] = {}
 
     def run(self, name: str, futures: list[Any], timing: Callable[[Any], _Timed]
             ) -> list[Any]:
@@ -321,6 +324,17 @@ class _Stages:
         self.cpu_s[name] = round(sum(t.cpu_s for t in times), 3)
         self.wall_max_s[name] = round(max((t.wall_s for t in times), default=0.0), 3)
         self.tasks[name] = len(futures)
+        self.peak_rss_mb[name] = {a: round(float(v), 1)
+                                  for a, v in self.client.run(peak_rss_mb).items()}
+        self.client.run(reset_peak_rss)
+        return out
+
+    def worker_peaks_mb(self) -> dict[str, float]:
+        """Each worker's peak RSS over all stages, MB."""
+        out: dict[str, float] = {}
+        for peaks in self.peak_rss_mb.values():
+            for address, mb in peaks.items():
+                out[address] = max(out.get(address, 0.0), mb)
         return out
 
 
@@ -453,7 +467,7 @@ def _build(client: Any, plan: CloudPieces, name: str, work: Path, s: MapSettings
     with clock.stage("corridors"):
         corridors = build_corridors(detection.parcels, meshes)
 
-    peaks = client.run(peak_rss_mb)
+    peaks = stages.worker_peaks_mb()
     counts = {"below_band": 0, "canopy_band": 0, "above_band": 0}
     for tr in tile_rows:
         for k in counts:
@@ -592,6 +606,8 @@ def _extra_report(t: TileSettings, c: ClusterSettings, client: Any, keys: list[T
             "count": len(peaks),
             "per_worker": workers,
             "peak_rss_mb_max": round(max(peaks.values()), 1) if peaks else None,
+            "peak_rss_mb_by_stage": {name: round(max(p.values()), 1) if p else None
+                                     for name, p in stages.peak_rss_mb.items()},
         },
         "task_cpu_s": stages.cpu_s,
         "task_wall_max_s": stages.wall_max_s,
