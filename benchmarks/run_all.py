@@ -17,6 +17,7 @@ from pathlib import Path
 
 from benchmarks import (
     bench_copter_mpc,
+    bench_estate,
     bench_lockstep,
     bench_mapping,
     bench_mission_transfer,
@@ -34,6 +35,8 @@ from benchmarks import (
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--estate-quick", action="store_true",
+                        help="only the estate benchmark small (its full run takes longest)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "latest.json"))
     args = parser.parse_args()
     repeats = 3 if args.quick else 10
@@ -60,6 +63,9 @@ def main() -> int:
         "mapping": bench_mapping.run((150.0,) if args.quick else (375.0, 750.0, 1500.0)),
         # the rover's RRT* next to OMPL's RRTstar and without its quartile bins; DWA; route
         "planning": bench_planning.run(quick=args.quick),
+        # the tiled map build on Dask: a 4-parcel estate (~69 M points at 1500 / m^2, ~30 min
+        # here) against tile size; --quick or --estate-quick: 150 / m^2, two tile sizes
+        "estate": bench_estate.run(quick=args.quick or args.estate_quick),
     }
     text = json.dumps(results, indent=2)
     out = Path(args.out)
