@@ -149,3 +149,52 @@ def test_a_missing_cloud_is_exit_2_before_any_cluster(tmp_path: Path,
                  "--tile-m", "40"]) == 2
     assert "none.laz: no such file" in _one_line(capsys.readouterr().err)
     assert not out.exists()
+
+
+def _children(pid: int) -> set[int]:
+    """The processes whose parent is `pid` (Linux /proc)."""
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.add(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigterm_mid_build_stops_the_workers_and_removes_the_tiles(tmp_path: Path) -> None:
+    """Stopped while its tasks spill tiles: exit 143 in one line, the worker processes
+    gone, no spilled tile left behind (removed after the cluster is closed, so no task
+    writes one after the removal)."""
+    cloud = tmp_path / "dense.laz"
+    assert main(["map", "synth", "--out", str(cloud), "--parcel", "grid", "--rows", "8",
+                 "--length", "30", "--density", "600", "--seed", "3"]) == 0
+    out = tmp_path / "map"
+    proc = subprocess.Popen([sys.executable, "-m", "companion", "map", "build", str(cloud),
+                             "--out", str(out), "--tile-m", "20", "--workers", "2",
+                             "--no-pictures"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240.0
+        while not (out / ".tiles" / "tiles").exists():  # the split tasks are spilling
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no tile spilled within 240 s"
+            time.sleep(0.05)
+        workers = _children(proc.pid)
+        proc.terminate()
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 128 + 15
+    assert _one_line(err) == "companion map: stopped by SIGTERM"
+    assert not (out / ".tiles").exists()
+    assert workers  # the local cluster's worker processes (and its resource tracker)
+    deadline = time.monotonic() + 30.0
+    while any(Path(f"/proc/{pid}").exists() for pid in workers):
+        assert time.monotonic() < deadline, "worker processes outlived the build"
+        time.sleep(0.1)

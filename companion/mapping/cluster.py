@@ -71,8 +71,11 @@ def dask_client(settings: ClusterSettings) -> Iterator[Any]:
 
     if settings.scheduler is None:
         n = settings.workers or os.cpu_count() or 1
+        # no dashboard; the scheduler's HTTP server (always started) on a free loopback
+        # port, not 8787: another cluster on the machine holding 8787 makes it warn
         cluster = LocalCluster(n_workers=n, threads_per_worker=1,
                                processes=settings.processes, dashboard_address=None,
+                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                silence_logs=logging.ERROR)
         try:
             client = Client(cluster, set_as_default=False)

@@ -362,18 +362,22 @@ def build_estate(
     file_bytes = os.path.getsize(path) if os.path.exists(path) else None
     clock = StageClock()
     out = Path(out_dir)
-    with dask_client(c) as client:  # nothing is written before the cluster answers
-        out.mkdir(parents=True, exist_ok=True)
-        work = out / WORK_DIR
-        if work.exists():
-            shutil.rmtree(work)
-        work.mkdir()
-        try:
+    work = out / WORK_DIR
+    made = False
+    try:
+        with dask_client(c) as client:  # nothing is written before the cluster answers
+            out.mkdir(parents=True, exist_ok=True)
+            if work.exists():
+                shutil.rmtree(work)
+            work.mkdir()
+            made = True
             result = _build(client, plan, name, work, s, t, c, boundary, progress, clock,
                             file_bytes)
-        finally:
-            if not keep_work:
-                shutil.rmtree(work, ignore_errors=True)
+    finally:
+        # after the cluster is closed: a local cluster's workers are stopped by then, so
+        # none of its tasks (after an error or a signal) writes a tile after the removal
+        if made and not keep_work:
+            shutil.rmtree(work, ignore_errors=True)
     report = write_map(result, out, progress)
     return result, report
 
