@@ -63,8 +63,8 @@ def main() -> int:
         "mapping": bench_mapping.run((150.0,) if args.quick else (375.0, 750.0, 1500.0)),
         # the rover's RRT* next to OMPL's RRTstar and without its quartile bins; DWA; route
         "planning": bench_planning.run(quick=args.quick),
-        # the tiled map build on Dask: a 4-parcel estate (~69 M points at 1500 / m^2, ~30 min
-        # here) against tile size; --quick or --estate-quick: 150 / m^2, two tile sizes
+        # the tiled map build on Dask: Parcel F and a 4-parcel estate (~17 M and ~69 M points
+        # at 1500 / m^2: the longest benchmark); --quick or --estate-quick: 150 / m^2
         "estate": bench_estate.run(quick=args.quick or args.estate_quick),
     }
     text = json.dumps(results, indent=2)
