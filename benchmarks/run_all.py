@@ -20,6 +20,7 @@ from benchmarks import (
     bench_clock_group,
     bench_copter_mpc,
     bench_coverage,
+    bench_estate,
     bench_lockstep,
     bench_mapping,
     bench_mission_transfer,
@@ -37,6 +38,8 @@ from benchmarks import (
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--estate-quick", action="store_true",
+                        help="only the estate benchmark small (its full run takes longest)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "latest.json"))
     args = parser.parse_args()
     repeats = 3 if args.quick else 10
@@ -71,6 +74,9 @@ def main() -> int:
         # companion campaign: scenarios per minute with 1 and 2 Dask workers, overhead per
         # scenario against the same closed loops run by hand
         "campaign": bench_campaign.run(seeds=2 if args.quick else 4),
+        # the tiled map build on Dask: Parcel F and a 4-parcel estate (~17 M and ~69 M points
+        # at 1500 / m^2: the longest benchmark); --quick or --estate-quick: 150 / m^2
+        "estate": bench_estate.run(quick=args.quick or args.estate_quick),
     }
     text = json.dumps(results, indent=2)
     out = Path(args.out)
