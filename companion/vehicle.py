@@ -29,6 +29,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import struct
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field
@@ -363,6 +364,38 @@ class Vehicle:
         await self.command(CommandLong(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id),
                                        float(interval_us)))
 
+    async def get_parameter(self, name: str, *, timeout_s: float = 1.5,
+                            attempts: int = 3) -> float | None:
+        """A parameter's value (PARAM_REQUEST_READ by name -> PARAM_VALUE), or None when the
+        autopilot does not answer within `timeout_s` for each of `attempts` requests (ArduPilot
+        and PX4 stay silent about a parameter they do not have). Integer parameters are
+        decoded as each flavour sends them: ArduPilot casts them to the float field, PX4 copies
+        their bytes into it (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)."""
+        raw = name.encode("ascii")
+        if not 0 < len(raw) <= 16:
+            raise VehicleError(f"parameter name {name!r}: 1..16 ASCII characters")
+        if not (math.isfinite(timeout_s) and timeout_s > 0 and attempts >= 1):
+            raise VehicleError("get_parameter: timeout_s must be > 0 and attempts >= 1")
+        request = mavlink.MAVLink_param_request_read_message(*self.target, raw, -1)
+
+        def ours(msg: Message) -> bool:
+            pid = msg.param_id
+            text = pid.decode(errors="replace") if isinstance(pid, bytes) else str(pid)
+            return text.rstrip("\x00") == name
+
+        with self.link.subscribe(["PARAM_VALUE"], source=self.target) as sub:
+            for _ in range(attempts):
+                self.link.send(request)
+                try:
+                    async with asyncio.timeout(timeout_s):
+                        while True:
+                            msg = await sub.get()
+                            if ours(msg):
+                                return _param_value(self.flavour, msg)
+                except TimeoutError:
+                    continue
+        return None
+
     async def request_message(self, message: int | str, *params: float) -> Message:
         """MAV_CMD_REQUEST_MESSAGE: the message, sent once by the vehicle."""
         return await request_message(self.link, self.target, message_id(message), *params,
@@ -417,6 +450,22 @@ class Vehicle:
             return
         await self.set_mode("AUTO")
         await self.command(CommandLong(mavlink.MAV_CMD_MISSION_START))
+
+
+_BYTEWISE = {
+    mavlink.MAV_PARAM_TYPE_UINT8: "<B", mavlink.MAV_PARAM_TYPE_INT8: "<b",
+    mavlink.MAV_PARAM_TYPE_UINT16: "<H", mavlink.MAV_PARAM_TYPE_INT16: "<h",
+    mavlink.MAV_PARAM_TYPE_UINT32: "<I", mavlink.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
+def _param_value(flavour: Flavour, msg: Message) -> float:
+    value = float(msg.param_value)
+    fmt = _BYTEWISE.get(int(msg.param_type))
+    if flavour is Flavour.PX4 and fmt is not None:
+        raw = struct.pack("<f", value)
+        return float(struct.unpack(fmt, raw[:struct.calcsize(fmt)])[0])
+    return value
 
 
 def _heartbeat_of(msg: Message) -> Heartbeat:

@@ -69,3 +69,39 @@ def route_from_mission(mission: Mission, origin: GeoPoint, *, home_amsl_m: float
     if not points:
         raise GuidanceError("the mission has no NAV_WAYPOINT before DO_LAND_START to guide along")
     return tuple(points)
+
+
+@dataclass(frozen=True, slots=True)
+class Lane:
+    """A survey lane: the stretch of the route over which the camera triggers, from the
+    waypoint before a DO_SET_CAM_TRIGG_DIST with a distance > 0 to the waypoint before the
+    next DO_SET_CAM_TRIGG_DIST(0) (as `mission-io survey` and Mission Planner's Survey write
+    it). `first` and `last` index the route."""
+
+    index: int
+    first: int
+    last: int
+    trigger_distance_m: float
+
+
+def survey_lanes(mission: Mission, route: tuple[RoutePoint, ...]) -> tuple[Lane, ...]:
+    """The camera-on stretches of `mission` along `route` (its `route_from_mission`), in
+    order; a stretch that starts before the route's first waypoint or never ends is none."""
+    index_of = {point.seq: i for i, point in enumerate(route)}
+    lanes: list[Lane] = []
+    last: int | None = None  # route index of the last waypoint passed
+    start: tuple[int, float] | None = None
+    for item in mission.body:
+        if item.command == mavlink.MAV_CMD_DO_LAND_START:
+            break
+        if item.seq in index_of:
+            last = index_of[item.seq]
+        elif item.command == mavlink.MAV_CMD_DO_SET_CAM_TRIGG_DIST:
+            if item.param1 > 0:
+                if last is not None and start is None:
+                    start = (last, float(item.param1))
+            elif start is not None and last is not None:
+                if last > start[0]:
+                    lanes.append(Lane(len(lanes), start[0], last, start[1]))
+                start = None
+    return tuple(lanes)

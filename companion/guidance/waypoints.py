@@ -96,6 +96,9 @@ class GuidanceReference:
     phase: Phase
     target: int  # index of the waypoint flown towards (the end of the current leg)
     cross_track_m: float  # signed, + right of the leg; 0 while approaching
+    # the heading the rules chose (crab included) before the turn-rate limit: for a caller
+    # that shapes the heading reference itself (e.g. with a roll-in as well as a rate limit)
+    target_yaw_rad: float = math.nan
 
 
 def wrap_pi(angle_rad: float) -> float:
@@ -239,7 +242,7 @@ class WaypointGuidance:
             last = self.waypoints[-1]
             yaw = self._yaw_ref_rad if self._yaw_ref_rad is not None else yaw_rad
             return GuidanceReference(settings.speed_m_s, last.height_m, yaw, Phase.DONE,
-                                     len(self.waypoints) - 1, 0.0)
+                                     len(self.waypoints) - 1, 0.0, yaw)
         target_course, cte = self._heading_target(north_m, east_m, yaw_rad)
         target_yaw = target_course + self._crab_rad
         previous = self._yaw_ref_rad if self._yaw_ref_rad is not None else yaw_rad
@@ -252,4 +255,4 @@ class WaypointGuidance:
         else:
             height = ramp_height_m(leg[0], leg[1], north_m, east_m)
         return GuidanceReference(settings.speed_m_s, height, yaw_ref, self.phase, self.target,
-                                 cte)
+                                 cte, wrap_pi(target_yaw))

@@ -17,7 +17,12 @@ wake-up, no queue, nothing polls):
 
 `hold()` defers the answer to the state that arrives next until the body is done: a command
 sent inside it (a mode change, arming, an upload) reaches a lockstep SITL while it waits on
-that state, so it takes effect at the same simulated instant in every run.
+that state, so it takes effect at the same simulated instant in every run. Which state that is
+depends on when the coroutine gets there; where that must not depend on the wall clock, a
+receive callback calls `reserve_hold()` on a state (a take-over at a mission item), and the
+next `hold()` (or `run(..., held=True)`) takes that hold over: the answers stop from that
+state on, whenever the coroutine resumes. The runner reserves its own holds the same way when
+a PX4 pre-stream is complete (the OFFBOARD request) and when a job ends with a hand-back.
 
 A job (`run`) enters offboard the way its `CommandPath` says (PX4 OFFBOARD: a setpoint stream
 first, then the mode; ArduPilot GUIDED; MANUAL + RC_CHANNELS_OVERRIDE), commands until the
@@ -242,6 +247,7 @@ class _Job:
     commanded: int = 0
     error: BaseException | None = None
     confirm_timer: asyncio.TimerHandle | None = None
+    reserved: int = 0  # holds the runner reserved for this job and has not taken over yet
 
 
 class OffboardRunner:
@@ -261,6 +267,7 @@ class OffboardRunner:
         self._last_usec: int | None = None
         self._last_state_at: float | None = None  # loop time of the last state
         self._holds = 0
+        self._reserved = 0  # holds reserved in a callback, for a coroutine to take over
         self._next_state: asyncio.Future[None] | None = None
         self._phase = _Phase.STAMP_ONLY
         self._job: _Job | None = None
@@ -371,6 +378,7 @@ class OffboardRunner:
                     assert job.first_usec is not None
                     if t - job.first_usec >= job.path.pre_stream_s * 1e6 and \
                             not job.streamed.done():
+                        self._reserve(job)  # the mode request goes out before the next answer
                         job.streamed.set_result(None)
                 elif job.controller.done:
                     self._finish(job, JobOutcome.DONE, "the controller is done", True)
@@ -417,9 +425,13 @@ class OffboardRunner:
         """Defer the answer to the next state until the body is done (see the module
         docstring). Waits up to `hold_wait_s` for that state when a stream is running;
         nests; the held state is answered on exit (with the newest state, if several came)."""
-        self._holds += 1
+        reserved = self._reserved > 0
+        if reserved:
+            self._reserved -= 1  # already counted in _holds: take it over
+        else:
+            self._holds += 1
         try:
-            if self._pending is None and self._last_usec is not None:
+            if not reserved and self._pending is None and self._last_usec is not None:
                 waiter = self._next_state = self._loop.create_future()
                 try:
                     async with asyncio.timeout(self.settings.hold_wait_s):
@@ -434,6 +446,28 @@ class OffboardRunner:
             if self._holds == 0 and self._pending is not None:
                 self.stats.held += 1
                 self._answer()
+
+    def reserve_hold(self) -> None:
+        """From a receive callback: keep the answers back from now on (the state being
+        handled, if the runner has not answered it yet, else the next one) until the next
+        `hold()` or `run(..., held=True)` takes the hold over and ends it. Call it from the
+        event loop only, and make sure something takes it over: until then no state is
+        answered."""
+        self._holds += 1
+        self._reserved += 1
+
+    def _reserve(self, job: _Job) -> None:
+        self.reserve_hold()
+        job.reserved += 1
+
+    def _release_reserved(self, count: int = 1) -> None:
+        """Give up reservations nobody will take over (answering what they held)."""
+        count = min(count, self._reserved)
+        self._reserved -= count
+        self._holds -= count
+        if self._holds == 0 and self._pending is not None:
+            self.stats.held += 1
+            self._answer()
 
     # ------------------------------------------------------------------ the job's watchers
 
@@ -481,17 +515,24 @@ class OffboardRunner:
             return
         self._phase = _Phase.STAMP_ONLY
         job.ended_usec = self._last_usec  # now: later states are after the end
+        if hand_back and job.handback is not None:
+            self._reserve(job)  # the hand-back goes out before the next answer
         job.finished.set_result((outcome, reason, hand_back))
 
     # ------------------------------------------------------------------ a job
 
     async def run(self, controller: Controller, path: CommandPath,
-                  handback: HandBack | None = None) -> JobReport:
+                  handback: HandBack | None = None, *, held: bool = False) -> JobReport:
         """Command the vehicle with `controller` over `path` until it is done, then hand
         back to `handback.mode`. Returns how it ended; a controller that raised is re-raised
         after the hand-back. Cancelled, it stops commanding at once (the autopilot's
-        offboard-loss failsafe takes over) and propagates the cancellation."""
+        offboard-loss failsafe takes over) and propagates the cancellation. `held`: the job
+        starts at the state a `reserve_hold()` kept back (its first answer is the job's)."""
+        if held and self._reserved == 0:
+            raise RunnerError("run(held=True) without a reserve_hold()")
         if self._job is not None:
+            if held:
+                self._release_reserved()
             raise RunnerError("a job is already running on this vehicle")
         modes = self.vehicle.modes
         try:
@@ -499,9 +540,13 @@ class OffboardRunner:
             if handback is not None:
                 modes.number(handback.mode)
         except ValueError as exc:
+            if held:
+                self._release_reserved()
             raise RunnerError(str(exc)) from None
         job = _Job(controller, path, number, handback, self._loop.create_future(),
                    self._loop.create_future())
+        if held:
+            job.reserved += 1  # the caller's reservation is this job's to take over
         self._job = job
         self._arm_watchdog()
         try:
@@ -523,7 +568,14 @@ class OffboardRunner:
             if not job.finished.done():  # cancelled: stop, tell nobody
                 job.finished.cancel()
             self._job = None
-        outcome, reason, hand_back = job.finished.result()
+            outcome, reason, hand_back = (job.finished.result() if not job.finished.cancelled()
+                                          else (JobOutcome.ABORTED, "cancelled", False))
+            # every reservation but the hand-back's is released here (the hand-back's is
+            # taken over by its hold below)
+            keep = 1 if hand_back and handback is not None and job.reserved > 0 else 0
+            if job.reserved > keep:
+                self._release_reserved(job.reserved - keep)
+                job.reserved = keep
         handed_back = False
         if hand_back and handback is not None:
             problem = await self._hand_back(job, handback)
@@ -544,6 +596,9 @@ class OffboardRunner:
         path = job.path
         if path.pre_stream_s > 0:
             self._phase = _Phase.PRE_STREAM
+            if job.reserved:  # a held start: its state gets the first setpoint
+                job.reserved -= 1
+                self._release_reserved()
             done, _ = await asyncio.wait((job.streamed, job.finished),
                                          timeout=self.settings.entry_timeout_s,
                                          return_when=asyncio.FIRST_COMPLETED)
@@ -552,6 +607,8 @@ class OffboardRunner:
                              f"setpoints within {self.settings.entry_timeout_s:g} s", True)
             if job.finished.done():
                 return
+        if job.reserved:
+            job.reserved -= 1  # the hold below takes the reservation over
         async with self.hold():
             if job.finished.done():
                 return
@@ -574,12 +631,17 @@ class OffboardRunner:
         """Give the vehicle back; "" or what went wrong."""
         link = self.vehicle.link
         if link.closed:
+            if job.reserved:
+                job.reserved -= 1
+                self._release_reserved()
             return f"the hand-back to {handback.mode} failed: the link is closed"
         if job.path.release is not None:
             release = job.path.release()
             for msg in release:
                 self._address(msg)
             link.send_many(release)
+        if job.reserved:
+            job.reserved -= 1  # the hold below takes the hand-back's reservation over
         try:
             async with self.hold():
                 if handback.mission_item is not None:

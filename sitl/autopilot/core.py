@@ -42,6 +42,7 @@ from sitl.autopilot.navigation import (
 )
 from sitl.autopilot.offboard import (
     STREAM_PERIOD_MAX_S,
+    RcInputs,
     Setpoint,
     SetpointError,
     SetpointStream,
@@ -50,6 +51,7 @@ from sitl.autopilot.offboard import (
     attitude_target,
     manual_target,
     position_target,
+    rc_inputs,
     sticks_from_override,
 )
 from sitl.autopilot.params import ParamServer, ParamStore, param_pck_reader, param_specs
@@ -197,6 +199,8 @@ class Autopilot:
         self.stream = SetpointStream()
         self._bind_speedup()
         self.sticks = Sticks(throttle=0.5) if self.kind is VehicleKind.ROVER4WS else Sticks()
+        self.rc = self._rc_inputs()
+        self.params.on_change(self._on_rc_param)
         self.rc_last_s: float | None = None
         self.gcs_heartbeat_s: float | None = None
         self.speed_override_m_s: float | None = None
@@ -220,6 +224,18 @@ class Autopilot:
         self._mission_state = mavlink.MISSION_STATE_NO_MISSION
         register_commands(self)
         self.telemetry.provide(self.commands)
+
+    def _rc_inputs(self) -> RcInputs:
+        params = self.params
+        return rc_inputs(lambda name: params.get(name) if name in params else None,
+                         self.kind is VehicleKind.PLANE and self.flavour is Flavour.ARDUPILOT)
+
+    def _on_rc_param(self, name: str, value: float) -> None:
+        if name.startswith(("RC", "MIXING_", "MAN_EXPO_")):
+            try:
+                self.rc = self._rc_inputs()
+            except SetpointError as exc:  # e.g. MIN above TRIM mid-calibration: keep the last
+                self._outbox.append(statustext(mavlink.MAV_SEVERITY_WARNING, str(exc)))
 
     def _bind_speedup(self) -> None:
         """SIM_SPEEDUP (ArduPilot SITL's name) is the clock's speed-up: it reads the clock, and
@@ -547,12 +563,12 @@ class Autopilot:
                 self._target = setpoint.target
 
     def _on_rc_override(self, msg: Message, wall_s: float) -> list[Message]:
-        self.sticks = sticks_from_override(msg, self.sticks)
+        self.sticks = sticks_from_override(msg, self.sticks, self.rc)
         self.rc_last_s = self.time_s
         self.failsafe.clear("rc")
         if self.mode.manual_input and self.armed and not self.crashed:
             self._target = manual_target(self.kind, self.behaviour, self.sticks, self.state(),
-                                         self._hover_thrust)
+                                         self._hover_thrust, self.rc)
         return []
 
     def _warn_once(self, text: str) -> list[Message]:
@@ -836,7 +852,7 @@ class Autopilot:
             return Idle()
         b = self.behaviour
         if self.mode.manual_input:
-            return manual_target(self.kind, b, self.sticks, s, self._hover_thrust)
+            return manual_target(self.kind, b, self.sticks, s, self._hover_thrust, self.rc)
         if b is Behaviour.GUIDED:
             return self._navigate_guided(s)
         if b is Behaviour.AUTO:

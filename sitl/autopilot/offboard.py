@@ -7,8 +7,11 @@
   terrain. MAVSDK's `set_position_ned` is frame 1, type_mask 2552 (PEERS.md).
 - SET_ATTITUDE_TARGET (ATTITUDE_TARGET_TYPEMASK): quaternion + thrust, optional body rates.
 - SET_ACTUATOR_CONTROL_TARGET group 0 (NaN read as 0, as MAVSDK sends it).
-- RC_CHANNELS_OVERRIDE channels 1-4 in ArduPilot's default AETR order (RCMAP_*): roll, pitch,
-  throttle, yaw; 0 and UINT16_MAX leave a channel as it was.
+- RC_CHANNELS_OVERRIDE: the channels RCMAP_ROLL/PITCH/THROTTLE/YAW name (ArduPilot's default
+  AETR order: 1-4), each read through its RCn_MIN/TRIM/MAX/REVERSED calibration as ArduPilot
+  reads them (`mission_io.ardupilot_rc`); 0 and UINT16_MAX leave a channel as it was. An
+  ArduPlane in MANUAL turns the sticks into elevons through its mixer (MIXING_GAIN,
+  MIXING_OFFSET, MAN_EXPO_*), as written down in `mission_io.ardupilot_rc`.
 
 `SetpointStream` keeps the arrival times (simulated) to decide whether OFFBOARD may be entered
 (PX4: "setpoints must stream at > 2 Hz before entering") and whether the stream was lost.
@@ -22,6 +25,13 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mission_io.ardupilot_rc import (
+    ANGLE_FULL_SCALE,
+    THROTTLE_FULL_SCALE,
+    ArduPlaneRcMapping,
+    RcChannel,
+    RcMappingError,
+)
 from mission_io.mission import GLOBAL_FRAMES
 from mission_io.protocol.common import Message
 from mission_io.rover4ws import STEER_FULL_SCALE_RAD, WHEEL_FULL_SCALE_RAD_S, Rover4wsCommand
@@ -190,7 +200,7 @@ class SetpointStream:
 @dataclass(frozen=True, slots=True)
 class Sticks:
     """RC sticks normalised: roll, pitch, yaw in [-1, 1] (right, nose up, right), throttle in
-    [0, 1] (ArduPilot's RC1..RC4 trims at 1500 µs, range 1000-2000 µs)."""
+    [0, 1]: an angle channel's ArduPilot value over 4500, the throttle's percent over 100."""
 
     roll: float = 0.0
     pitch: float = 0.0
@@ -198,26 +208,75 @@ class Sticks:
     yaw: float = 0.0
 
 
-def _stick(pwm: int, previous: float, centred: bool) -> float:
-    if pwm == 0 or pwm == 65535:
-        return previous
-    if centred:
-        return min(max((pwm - 1500) / 500.0, -1.0), 1.0)
-    return min(max((pwm - 1000) / 1000.0, 0.0), 1.0)
+_CALIBRATED = RcChannel(1000, 1500, 2000)  # without RCn_* parameters (PX4): 1000-2000 us
 
 
-def sticks_from_override(msg: Message, previous: Sticks) -> Sticks:
-    return Sticks(
-        roll=_stick(int(msg.chan1_raw), previous.roll, True),
+@dataclass(frozen=True, slots=True)
+class RcInputs:
+    """How the autopilot reads RC pulses: which channel is which (RCMAP_*), each one's
+    calibration (RCn_*), and an ArduPlane's MANUAL elevon chain (None: not a plane)."""
+
+    roll_channel: int = 1
+    pitch_channel: int = 2
+    throttle_channel: int = 3
+    yaw_channel: int = 4
+    channels: tuple[RcChannel, ...] = (_CALIBRATED,) * 8  # channels 1..8
+    plane: ArduPlaneRcMapping | None = None
+
+    def channel(self, number: int) -> RcChannel:
+        return self.channels[number - 1]
+
+
+def rc_inputs(get: Callable[[str], float | None], plane: bool) -> RcInputs:
+    """`RcInputs` from parameter values (`get(name)` None when the autopilot has no such
+    parameter: the defaults then). SetpointError for a calibration ArduPilot would refuse."""
+    def value(name: str, default: float) -> float:
+        v = get(name)
+        return default if v is None else v
+
+    try:
+        channels = tuple(
+            RcChannel(round(value(f"RC{n}_MIN", 1000)), round(value(f"RC{n}_TRIM", 1500)),
+                      round(value(f"RC{n}_MAX", 2000)), value(f"RC{n}_REVERSED", 0) != 0)
+            for n in range(1, 9))
+        roll, pitch, throttle, yaw = (round(value(f"RCMAP_{f}", d)) for f, d in (
+            ("ROLL", 1), ("PITCH", 2), ("THROTTLE", 3), ("YAW", 4)))
+        if not all(1 <= c <= 8 for c in (roll, pitch, throttle, yaw)):
+            raise RcMappingError("RCMAP_* must name channels 1..8")
+        mapping = None
+        if plane:
+            mapping = ArduPlaneRcMapping(
+                channels[roll - 1], channels[pitch - 1], channels[throttle - 1], roll, pitch,
+                throttle, value("MIXING_GAIN", 0.5), round(value("MIXING_OFFSET", 0)),
+                value("MAN_EXPO_ROLL", 0.0), value("MAN_EXPO_PITCH", 0.0))
+    except RcMappingError as exc:
+        raise SetpointError(f"RC calibration: {exc}") from None
+    return RcInputs(roll, pitch, throttle, yaw, channels, mapping)
+
+
+def _pwm(msg: Message, channel: int) -> int:
+    return int(getattr(msg, f"chan{channel}_raw"))
+
+
+def sticks_from_override(msg: Message, previous: Sticks, rc: RcInputs = RcInputs()) -> Sticks:
+    def angle(channel: int, old: float) -> float:
+        pwm = _pwm(msg, channel)
+        if pwm == 0 or pwm == 65535:
+            return old
         # RC2: low = stick forward = nose down, high = back = nose up (ArduPilot's RC docs)
-        pitch=_stick(int(msg.chan2_raw), previous.pitch, True),
-        throttle=_stick(int(msg.chan3_raw), previous.throttle, False),
-        yaw=_stick(int(msg.chan4_raw), previous.yaw, True),
-    )
+        return rc.channel(channel).angle_in(pwm) / ANGLE_FULL_SCALE
+
+    pwm = _pwm(msg, rc.throttle_channel)
+    throttle = previous.throttle if pwm in (0, 65535) else (
+        rc.channel(rc.throttle_channel).range_in(pwm) / THROTTLE_FULL_SCALE)
+    return Sticks(roll=angle(rc.roll_channel, previous.roll),
+                  pitch=angle(rc.pitch_channel, previous.pitch), throttle=throttle,
+                  yaw=angle(rc.yaw_channel, previous.yaw))
 
 
 def manual_target(kind: VehicleKind, behaviour: Behaviour, sticks: Sticks,
-                  s: VehicleState, hover_thrust: float = 0.5) -> NavTarget:
+                  s: VehicleState, hover_thrust: float = 0.5,
+                  rc: RcInputs = RcInputs()) -> NavTarget:
     """What the sticks mean in a manual mode: plane MANUAL = surfaces and throttle, FBWA = bank
     and pitch angles (LIM_ROLL_CD 45 deg, 20 deg pitch); copter STABILIZE = lean angles (30 deg,
     ANGLE_MAX) and collective, yaw stick as a rate; rover MANUAL = steering (front axle) and
@@ -229,6 +288,11 @@ def manual_target(kind: VehicleKind, behaviour: Behaviour, sticks: Sticks,
                                   speed)
         return ActuatorTarget(tuple(command.to_controls()))
     if kind is VehicleKind.PLANE and behaviour is Behaviour.MANUAL:
+        if rc.plane is not None:  # ArduPlane: expo and the elevon mixer
+            surfaces = rc.plane.surfaces(sticks.roll * ANGLE_FULL_SCALE,
+                                         sticks.pitch * ANGLE_FULL_SCALE,
+                                         sticks.throttle * THROTTLE_FULL_SCALE)
+            return ActuatorTarget(tuple(surfaces.to_controls()))
         # SET_ACTUATOR_CONTROL_TARGET's sense: aileron (+ roll right), elevator (+ nose up),
         # rudder, throttle
         return ActuatorTarget((sticks.roll, sticks.pitch, sticks.yaw, sticks.throttle))

@@ -92,6 +92,27 @@ _AP_PLANE = (
     P("FS_LONG_TIMEOUT", 5.0),
     P("LAND_FLARE_ALT", 3.0),
 )
+# RC input calibration (ArduPilot's RCn_* and RCMAP_*), as a transmitter calibrated to
+# 1000-2000 us would leave them; RC_CHANNELS_OVERRIDE is read through them
+# (`mission_io.ardupilot_rc`).
+_AP_RC = (
+    *(P(f"RC{n}_{name}", value, INT16)
+      for n in (1, 2, 3, 4)
+      for name, value in (("MIN", 1000), ("TRIM", 1500), ("MAX", 2000), ("REVERSED", 0))),
+    P("RCMAP_ROLL", 1, INT8),
+    P("RCMAP_PITCH", 2, INT8),
+    P("RCMAP_THROTTLE", 3, INT8),
+    P("RCMAP_YAW", 4, INT8),
+)
+# ArduPlane's MANUAL elevon chain (`mission_io.ardupilot_rc`). MIXING_GAIN 1 (ArduPlane's
+# default is 0.5): the MH900 trims at ~-22 deg of elevon, which half the throw per stick could
+# not reach, so full stick is set to full throw.
+_AP_PLANE_RC = (
+    P("MIXING_GAIN", 1.0),
+    P("MIXING_OFFSET", 0, INT16),
+    P("MAN_EXPO_ROLL", 0, INT8),
+    P("MAN_EXPO_PITCH", 0, INT8),
+)
 _AP_COPTER = (
     P("WPNAV_SPEED", 500.0),  # cm/s
     P("WPNAV_SPEED_UP", 250.0),
@@ -167,9 +188,9 @@ _PX4_ROVER = (
 )
 
 _TABLES: dict[tuple[Flavour, VehicleKind], tuple[ParamSpec, ...]] = {
-    (Flavour.ARDUPILOT, VehicleKind.PLANE): _AP_COMMON + _AP_PLANE,
-    (Flavour.ARDUPILOT, VehicleKind.COPTER): _AP_COMMON + _AP_COPTER,
-    (Flavour.ARDUPILOT, VehicleKind.ROVER4WS): _AP_COMMON + _AP_ROVER,
+    (Flavour.ARDUPILOT, VehicleKind.PLANE): _AP_COMMON + _AP_PLANE + _AP_RC + _AP_PLANE_RC,
+    (Flavour.ARDUPILOT, VehicleKind.COPTER): _AP_COMMON + _AP_COPTER + _AP_RC,
+    (Flavour.ARDUPILOT, VehicleKind.ROVER4WS): _AP_COMMON + _AP_ROVER + _AP_RC,
     (Flavour.PX4, VehicleKind.PLANE): _PX4_COMMON + _PX4_PLANE,
     (Flavour.PX4, VehicleKind.COPTER): _PX4_COMMON + _PX4_COPTER,
     (Flavour.PX4, VehicleKind.ROVER4WS): _PX4_COMMON + _PX4_ROVER,

@@ -1,0 +1,385 @@
+"""The plane's job: a terrain-following survey flown by the companion's tube MPC.
+
+    upload (or download) -> arm -> AUTO: the autopilot takes off and climbs
+    -> at the first survey waypoint the companion takes over: guidance -> TRMPC (or plain
+       MPC) at the ODOMETRY rate, over PX4 OFFBOARD + SET_ACTUATOR_CONTROL_TARGET or ArduPlane
+       MANUAL + RC_CHANNELS_OVERRIDE
+    -> past the last NAV_WAYPOINT before DO_LAND_START: set current = DO_LAND_START, AUTO:
+       the autopilot lands -> done once landed and disarmed.
+
+Take-over: the moment the autopilot's mission reaches the route's first waypoint
+(MISSION_CURRENT shows its seq): the take-off and the climb are the autopilot's, the survey
+the companion's, the landing the autopilot's again. Everything the companion sends to change
+who flies goes out while the runner holds a state (`OffboardRunner.reserve_hold`, set
+from the receive callback), so on a lockstep SITL the take-over and the hand-back happen at
+the same simulated instant in every run.
+
+Aborted, with the reason, when the vehicle disarms before landing, reports a crash, someone
+else changes the mode (the pilot wins: the runner stops commanding at once), the link goes
+quiet, or the flight runs past its time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.control import (
+    ConstraintSettings,
+    ControllerSettings,
+    FlyingWingController,
+    ModelDesignSettings,
+    design_controller,
+    design_model,
+)
+from companion.errors import CompanionError
+from companion.estimation.state import FlyingWingStateBuilder
+from companion.estimation.wind import WindEstimator, WindEstimatorSettings
+from companion.guidance import GuidanceSettings, Waypoint, WaypointGuidance
+from companion.guidance.route import Lane, RoutePoint, route_from_mission, survey_lanes
+from companion.jobs.survey_control import (
+    ActuatorEncoder,
+    ArduPlaneRcEncoder,
+    Px4ActuatorEncoder,
+    StepRecord,
+    SurveyController,
+)
+from companion.services.offboard import (
+    STATE_MESSAGE,
+    CommandPath,
+    HandBack,
+    JobOutcome,
+    JobReport,
+    OffboardRunner,
+    ardupilot_manual_rc,
+    px4_offboard,
+)
+from companion.vehicle import Vehicle
+from mission_io.ardupilot_rc import ArduPlaneRcMapping, RcMappingError
+from mission_io.geo import GeoPoint
+from mission_io.mission import Mission
+from mission_io.modes import Flavour
+from mission_io.terrain import Terrain
+
+Message = Any
+_OPTIONAL_RC = {"MIXING_OFFSET": 0.0, "MAN_EXPO_ROLL": 0.0, "MAN_EXPO_PITCH": 0.0}
+
+
+class SurveyJobError(CompanionError, ValueError):
+    """A mission or vehicle this job cannot fly (no survey route, no DO_LAND_START, an RC
+    calibration it cannot use)."""
+
+
+@dataclass(frozen=True)
+class SurveyJobSettings:
+    """- `tube`: the TRMPC (True) or the plain MPC baseline.
+    - `guidance`, `wind`: their settings; the guidance's speed is the survey's V_ref.
+    - `state_rate_hz`: ODOMETRY's rate (the runner asks for it); VFR_HUD is asked for at the
+      same rate (the wind estimator's airspeed).
+    - `max_duration_s`: vehicle time from the start to the landing.
+    - `parameter_timeout_s`: per parameter read (ArduPlane's RC calibration).
+    """
+
+    tube: bool = True
+    guidance: GuidanceSettings = field(default_factory=GuidanceSettings)
+    wind: WindEstimatorSettings = field(default_factory=WindEstimatorSettings)
+    state_rate_hz: float = 50.0
+    max_duration_s: float = 3600.0
+    parameter_timeout_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.max_duration_s) and self.max_duration_s > 0):
+            raise SurveyJobError(f"max_duration_s must be > 0, got {self.max_duration_s!r}")
+
+
+@dataclass(frozen=True)
+class SurveyPlan:
+    """What the job flies, worked out from the mission before anything moves."""
+
+    mission: Mission
+    route: tuple[RoutePoint, ...]
+    lanes: tuple[Lane, ...]
+    land_start_seq: int
+    height_above_terrain_m: float  # the survey's (median over the route), for the constraints
+    local_waypoints: tuple[Waypoint, ...]  # the route in the ODOMETRY frame
+
+
+@dataclass
+class SurveyReport:
+    """How the job went; times are vehicle time (s)."""
+
+    outcome: JobOutcome
+    reason: str
+    plan: SurveyPlan
+    flavour: str
+    path: str
+    controller: str
+    started_s: float | None = None
+    takeover_s: float | None = None
+    handback_s: float | None = None
+    ended_s: float | None = None
+    records: list[StepRecord] = field(default_factory=list)
+    fallbacks: int = 0
+    limited_steps: int = 0
+    job: JobReport | None = None
+    wind_fused: dict[str, int] = field(default_factory=dict)
+    reached: list[int] = field(default_factory=list)
+    rc_mapping: dict[str, float] | None = None
+
+
+def plan_survey(mission: Mission, home_lat_deg: float, home_lon_deg: float, home_amsl_m: float,
+                home_ned_m: tuple[float, float, float], terrain: Terrain | None) -> SurveyPlan:
+    """The route (NAV_WAYPOINTs before DO_LAND_START), its lanes, and the survey height."""
+    land_start = [i.seq for i in mission.body if i.command == mavlink.MAV_CMD_DO_LAND_START]
+    if not land_start:
+        raise SurveyJobError("the mission has no DO_LAND_START: the companion hands the "
+                             "landing back to the autopilot there, so it needs one")
+    terrain_fn: Callable[[float, float], float] | None = (
+        None if terrain is None else terrain.height_m)
+    try:
+        route = route_from_mission(mission, GeoPoint(home_lat_deg, home_lon_deg, home_amsl_m),
+                                   home_amsl_m=home_amsl_m, terrain_amsl_m=terrain_fn)
+    except CompanionError as exc:
+        raise SurveyJobError(str(exc)) from None
+    if len(route) < 2:
+        raise SurveyJobError("the survey route needs at least 2 NAV_WAYPOINTs before "
+                             "DO_LAND_START")
+    heights = []
+    for point in route:
+        item = mission.items[point.seq]
+        ground = terrain.height_m(item.x, item.y) if terrain is not None else home_amsl_m
+        heights.append(point.waypoint.height_m - ground)
+    heights.sort()
+    agl = heights[len(heights) // 2]
+    if not agl > 5.0:
+        raise SurveyJobError(f"the survey flies {agl:.1f} m above the ground: too low for "
+                             "its constraints (10 % of the height)")
+    hn, he, _ = home_ned_m
+    local = tuple(Waypoint(p.waypoint.north_m + hn, p.waypoint.east_m + he,
+                           p.waypoint.height_m) for p in route)
+    return SurveyPlan(mission, route, survey_lanes(mission, route), land_start[0], agl, local)
+
+
+def build_controller(plan: SurveyPlan, settings: SurveyJobSettings) -> FlyingWingController:
+    """The TRMPC (or plain MPC) with the survey's constraints: its height bound is 10 % of
+    the survey's height above the terrain (docs/control.md §2)."""
+    model_settings = ModelDesignSettings(
+        cruise_airspeed_m_s=settings.guidance.speed_m_s,
+        constraints=ConstraintSettings(height_above_terrain_m=plan.height_above_terrain_m))
+    model = design_model(settings=model_settings)
+    return FlyingWingController(design_controller(model, ControllerSettings(tube=settings.tube)))
+
+
+async def read_rc_mapping(vehicle: Vehicle, timeout_s: float) -> ArduPlaneRcMapping:
+    """ArduPlane's MANUAL chain from the vehicle's own parameters (RCMAP_*, RCn_*,
+    MIXING_*, MAN_EXPO_*; the last three may be missing on older firmware: 0)."""
+    values: dict[str, float] = {}
+
+    async def read(name: str) -> float:
+        if name not in values:
+            value = await vehicle.get_parameter(name, timeout_s=timeout_s)
+            if value is None:
+                if name not in _OPTIONAL_RC:
+                    raise SurveyJobError(f"the autopilot has no parameter {name}: the RC "
+                                         "override needs its RC calibration")
+                value = _OPTIONAL_RC[name]
+            values[name] = value
+        return values[name]
+
+    for name in ArduPlaneRcMapping.parameter_names():
+        await read(name)
+    for ch in {round(values[n]) for n in ("RCMAP_ROLL", "RCMAP_PITCH", "RCMAP_THROTTLE")}:
+        for name in ArduPlaneRcMapping.channel_parameter_names(ch):
+            await read(name)
+    try:
+        return ArduPlaneRcMapping.from_parameters(values.__getitem__)
+    except RcMappingError as exc:
+        raise SurveyJobError(f"the autopilot's RC calibration: {exc}") from None
+
+
+class _Watch:
+    """The flight's progress from the autopilot's messages (receive callback): resolves
+    `takeover` when the mission reaches the route's first waypoint, `finished` at the end."""
+
+    def __init__(self, vehicle: Vehicle, runner: OffboardRunner, first_wire_seq: int,
+                 last_wire_seq: int, auto_mode: int, max_duration_s: float) -> None:
+        loop = asyncio.get_running_loop()
+        self.vehicle = vehicle
+        self.runner = runner
+        self.first_wire_seq = first_wire_seq
+        self.last_wire_seq = last_wire_seq
+        self.auto_mode = auto_mode
+        self.max_duration_us = max_duration_s * 1e6
+        self.takeover: asyncio.Future[None] = loop.create_future()
+        self.finished: asyncio.Future[tuple[JobOutcome, str]] = loop.create_future()
+        self.phase = "takeoff"  # takeoff -> survey -> landing
+        self.started = False
+        self.current = 0
+        self.reached: list[int] = []
+        self.first_usec: int | None = None
+        self.last_usec: int | None = None
+        self.takeover_usec: int | None = None
+        self.ended_usec: int | None = None
+
+    def finish(self, outcome: JobOutcome, reason: str) -> None:
+        if not self.finished.done():
+            self.ended_usec = self.last_usec
+            self.finished.set_result((outcome, reason))
+        if not self.takeover.done():
+            self.takeover.cancel()
+
+    def on_message(self, msg: Message) -> None:
+        kind = msg.get_type()
+        if kind == STATE_MESSAGE:
+            t = int(msg.time_usec)
+            if self.first_usec is None:
+                self.first_usec = t
+            self.last_usec = t
+            if t - self.first_usec > self.max_duration_us:
+                self.finish(JobOutcome.ABORTED, "the flight ran past "
+                            f"{self.max_duration_us / 1e6:g} s of vehicle time")
+            elif self.phase == "takeoff" and self.started and \
+                    self.current >= self.first_wire_seq and not self.takeover.done():
+                # hold this state: the take-over's mode change goes out before it is answered
+                self.runner.reserve_hold()
+                self.takeover_usec = t
+                self.takeover.set_result(None)
+        elif kind == "MISSION_CURRENT":
+            self.current = max(self.current, int(msg.seq))
+        elif kind == "MISSION_ITEM_REACHED":
+            seq = int(msg.seq)
+            self.reached.append(seq)
+            self.current = max(self.current, seq + 1)
+        elif kind == "STATUSTEXT":
+            text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else msg.text
+            if msg.severity == mavlink.MAV_SEVERITY_EMERGENCY or text.startswith("CRASH"):
+                self.finish(JobOutcome.ABORTED, f"the vehicle reported {text.strip()!r}")
+        elif kind == "HEARTBEAT":
+            self._on_heartbeat(msg)
+
+    def _on_heartbeat(self, msg: Message) -> None:
+        mode = int(msg.custom_mode)
+        armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if not self.started:
+            self.started = mode == self.auto_mode and armed
+            return
+        if self.phase == "survey":
+            return  # the runner watches its own mode (the pilot wins)
+        if not armed:
+            if self.phase == "landing" and (self.last_wire_seq in self.reached
+                                            or self.current >= self.last_wire_seq):
+                self.finish(JobOutcome.DONE, "survey flown; landed and disarmed")
+            else:
+                self.finish(JobOutcome.ABORTED, f"disarmed during the {self.phase}")
+        elif mode != self.auto_mode:
+            self.finish(JobOutcome.ABORTED, "the mode was changed to "
+                        f"{self.vehicle.modes.describe(mode)} during the {self.phase}")
+
+    def on_quiet(self, quiet: bool) -> None:
+        if quiet:
+            self.finish(JobOutcome.ABORTED, "the link went quiet: no heartbeat for "
+                        f"{self.vehicle.settings.quiet_after_s:g} s")
+
+
+def _seconds(usec: int | None) -> float | None:
+    return None if usec is None else usec / 1e6
+
+
+async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission | None,
+                     terrain: Terrain | None, settings: SurveyJobSettings,
+                     on_step: Callable[[StepRecord], None] | None = None) -> SurveyReport:
+    """The job of the module docstring. `mission` None: fly the one on board."""
+    flavour = vehicle.flavour
+    home = await vehicle.home()
+    home_msg = vehicle.latest("HOME_POSITION")
+    home_ned = (0.0, 0.0, 0.0) if home_msg is None else (
+        float(home_msg.x), float(home_msg.y), float(home_msg.z))
+    if mission is None:
+        mission = await vehicle.download_mission()
+    plan = plan_survey(mission, home.lat_deg, home.lon_deg, home.alt_amsl_m, home_ned, terrain)
+    controller = build_controller(plan, settings)
+    encoder: ActuatorEncoder
+    path: CommandPath
+    rc: ArduPlaneRcMapping | None = None
+    if flavour is Flavour.PX4:
+        encoder, path, auto = Px4ActuatorEncoder(), px4_offboard(), "AUTO.MISSION"
+    else:
+        rc = await read_rc_mapping(vehicle, settings.parameter_timeout_s)
+        encoder, path, auto = ArduPlaneRcEncoder(rc), ardupilot_manual_rc(), "AUTO"
+
+    def airspeed() -> float | None:
+        hud = vehicle.latest("VFR_HUD")
+        return None if hud is None else float(hud.airspeed)
+
+    survey = SurveyController(controller, WaypointGuidance(plan.local_waypoints,
+                                                           settings.guidance),
+                              FlyingWingStateBuilder(home.alt_amsl_m, home_ned),
+                              WindEstimator(settings.wind), encoder, airspeed, on_step)
+    report = SurveyReport(JobOutcome.ABORTED, "", plan, flavour.value, path.name,
+                          "trmpc" if settings.tube else "mpc", records=survey.records)
+    if rc is not None:
+        report.rc_mapping = {"mixing_gain": rc.mixing_gain, "roll_channel": rc.roll_channel,
+                             "pitch_channel": rc.pitch_channel,
+                             "throttle_channel": rc.throttle_channel}
+    await vehicle.set_message_rate("VFR_HUD", settings.state_rate_hz)
+    wire_of = {p.seq: vehicle.wire_seq(plan.mission, p.seq) for p in plan.route}
+    land_wire = vehicle.wire_seq(plan.mission, plan.land_start_seq)
+    last_wire = vehicle.wire_seq(plan.mission, len(plan.mission.items) - 1)
+    watch = _Watch(vehicle, runner, wire_of[plan.route[0].seq], last_wire,
+                   vehicle.modes.number(auto), settings.max_duration_s)
+    types = ["MISSION_ITEM_REACHED", "MISSION_CURRENT", "HEARTBEAT", "STATUSTEXT",
+             STATE_MESSAGE]
+    with contextlib.ExitStack() as stack:
+        async with runner.hold():
+            if mission is not None:
+                await vehicle.upload_mission(plan.mission)
+            stack.enter_context(vehicle.link.listen(types, watch.on_message,
+                                                    source=vehicle.target))
+            stack.callback(vehicle.add_quiet_callback(watch.on_quiet))
+            await vehicle.arm()
+            await vehicle.start_mission()
+        bound_s = 2 * settings.max_duration_s + 60.0
+        try:
+            await asyncio.wait((watch.takeover, watch.finished), timeout=bound_s,
+                               return_when=asyncio.FIRST_COMPLETED)
+            if watch.takeover.done() and not watch.takeover.cancelled():
+                watch.phase = "survey"
+                job = await runner.run(survey, path, HandBack(auto, mission_item=land_wire),
+                                       held=True)
+                report.job = job
+                watch.phase = "landing"
+                if job.outcome is not JobOutcome.DONE or not job.handed_back:
+                    watch.finish(JobOutcome.ABORTED, job.reason)
+            done, _ = await asyncio.wait((watch.finished,), timeout=bound_s)
+            if not done:
+                watch.finish(JobOutcome.ABORTED, f"no end within {bound_s:g} s of wall time")
+        finally:
+            if not watch.finished.done():
+                watch.finished.cancel()
+            if not watch.takeover.done():
+                watch.takeover.cancel()
+    outcome, reason = watch.finished.result()
+    report.outcome, report.reason = outcome, reason
+    report.started_s = _seconds(watch.first_usec)
+    report.takeover_s = _seconds(watch.takeover_usec)
+    if report.job is not None:
+        report.handback_s = report.job.ended_s
+    report.ended_s = _seconds(watch.ended_usec)
+    report.fallbacks = controller.fallbacks
+    report.limited_steps = survey.limited_steps
+    report.wind_fused = {"airspeed": survey.wind.fused_airspeed,
+                         "sideslip": survey.wind.fused_sideslip,
+                         "rejected": survey.wind.rejected}
+    report.reached = list(watch.reached)
+    return report
+
+
+__all__ = ["SurveyJobError", "SurveyJobSettings", "SurveyPlan", "SurveyReport",
+           "build_controller", "fly_survey", "plan_survey", "read_rc_mapping"]
+
