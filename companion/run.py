@@ -7,17 +7,31 @@
 Exit status: 0 when the job is done and the vehicle is back in the autopilot's hands; 1 when
 it was aborted (the reason in one line on stderr); 2 for bad input (one line, no traceback).
 
-Jobs built so far: ``--vehicle copter --mission FILE`` uploads the mission, arms, flies it in
-the autopilot's mission mode (AUTO / AUTO.MISSION) and waits for its end (the last item
-reached; landed and disarmed when it ends in a landing). Throughout, the offboard runner
-answers every state stamp-only, so a lockstep SITL stays in lockstep from take-off to landing.
-The plane's job (terrain-following survey with the tube MPC) and the rover's are not built
-yet: asked for, `companion run` says so and exits 2.
+Jobs built so far:
+
+- ``--vehicle copter --mission FILE`` uploads the mission, arms, flies it in the autopilot's
+  mission mode (AUTO / AUTO.MISSION) and waits for its end (the last item reached; landed and
+  disarmed when it ends in a landing).
+- ``--vehicle plane [--mission FILE] [--terrain FILE|parcel-f] [--controller trmpc|mpc]``:
+  the terrain-following survey (`companion.jobs.plane_survey`): uploads the mission (without
+  one, flies the mission on board), arms, lets the autopilot take off in AUTO, takes over at
+  the survey's first waypoint with guidance and the tube MPC (`trmpc`, the default) or the
+  plain MPC (`mpc`) at the ODOMETRY rate (PX4: OFFBOARD + SET_ACTUATOR_CONTROL_TARGET;
+  ArduPilot: MANUAL + RC_CHANNELS_OVERRIDE), hands back to AUTO at DO_LAND_START for the
+  landing, and is done once landed and disarmed. `--terrain` is the ground the metrics give
+  heights above (and what terrain-relative mission items are relative to).
+
+Throughout, the offboard runner answers every state (stamp-only while the autopilot flies), so
+a lockstep SITL stays in lockstep from take-off to landing. The rover's job is not built yet:
+asked for, `companion run` says so and exits 2.
 
 `--out DIR` gets `run.tlog` (every message sent and received, as MAVExplorer and Mission
-Planner read it), `telemetry.csv` (the state stream: one row per ODOMETRY) and `metrics.json`
-(outcome, durations, states answered and missed, mode changes); each is written beside its
-name and renamed into place when the run ends, so no half-written file is left behind.
+Planner read it), `telemetry.csv` (the state stream: one row per ODOMETRY; the plane's adds
+the controller's columns on the states it commanded) and `metrics.json` (outcome, durations,
+states answered and missed, mode changes; the plane's survey: per lane the tracking errors,
+cross-track error, constraint violations, solve times and fallbacks), and for the plane the
+pictures track_3d.png, references.png and inputs.png; each is written beside its name and
+renamed into place when the run ends, so no half-written file is left behind.
 """
 
 from __future__ import annotations
@@ -39,6 +53,20 @@ from typing import IO, Any
 
 from companion.errors import CompanionError, VehicleError
 from companion.jobs.mission import MissionJobError, MissionReport, fly_mission
+from companion.jobs.plane_survey import (
+    SurveyJobError,
+    SurveyJobSettings,
+    SurveyReport,
+    check_survey_mission,
+    fly_survey,
+)
+from companion.jobs.survey_control import StepRecord
+from companion.jobs.survey_outputs import (
+    CONTROL_COLUMNS,
+    control_row,
+    survey_section,
+    write_pictures,
+)
 from companion.services.offboard import JobOutcome, OffboardRunner
 from companion.vehicle import Vehicle, VehicleSettings, open_vehicle
 from mission_io.atomic import write_text_atomic
@@ -47,13 +75,13 @@ from mission_io.files import read_mission
 from mission_io.link import Link, parse_url
 from mission_io.mission import Mission
 from mission_io.modes import VehicleKind
+from mission_io.terrain import Terrain, open_terrain
 
 Message = Any
 _NOT_BUILT = {
-    "plane": "the plane's job (the terrain-following survey with the tube MPC, issue 8 §4) "
-             "is not built yet",
     "rover4ws": "the rover's job (row following, its own issue) is not built yet",
 }
+PLANE_CONTROLLERS = ("trmpc", "mpc")
 _CSV_COLUMNS = ("time_s", "north_m", "east_m", "down_m", "qw", "qx", "qy", "qz", "vx_m_s",
                 "vy_m_s", "vz_m_s", "rollspeed_rad_s", "pitchspeed_rad_s", "yawspeed_rad_s",
                 "mode", "armed")
@@ -88,12 +116,14 @@ def add_run_command(subparsers: Any) -> argparse.ArgumentParser:
 class _Inputs:
     vehicle: VehicleKind
     url: str
-    mission_path: str
-    mission: Mission
+    mission_path: str | None
+    mission: Mission | None
     out: Path | None
     timeout_s: float
     max_time_s: float
     warnings: tuple[str, ...]
+    controller: str | None = None
+    terrain: Terrain | None = None
 
 
 def _inputs(args: argparse.Namespace) -> _Inputs:
@@ -105,43 +135,65 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
         parse_url(args.connect)
     except LinkError as exc:
         raise RunInputError(f"--connect: {exc}") from None
-    if args.controller is not None:
+    plane = args.vehicle == VehicleKind.PLANE.value
+    if args.controller is not None and not plane:
         raise RunInputError(f"--controller {args.controller}: the copter's job flies the "
                             "autopilot's own mission; no offboard controller is built for "
                             "the copter yet")
-    if args.mission is None:
+    if plane and args.controller is not None and args.controller not in PLANE_CONTROLLERS:
+        raise RunInputError(f"--controller {args.controller}: the plane's job flies 'trmpc' "
+                            "(the tube MPC) or 'mpc' (the plain MPC baseline)")
+    if args.mission is None and not plane:
         raise RunInputError("--vehicle copter needs --mission FILE (its job flies that "
                             "mission in the autopilot's mission mode)")
     for name, value in (("--timeout", args.timeout_s), ("--max-time-s", args.max_time_s)):
         if not (math.isfinite(value) and value > 0):
             raise RunInputError(f"{name} must be a number > 0, not {value!r}")
     warnings = []
+    job = "the plane's survey job" if plane else "the copter's mission job"
     if args.map is not None:
         if not os.path.isdir(args.map):
             raise RunInputError(f"--map {args.map}: not a directory")
-        warnings.append("--map is not used by the copter's mission job")
+        warnings.append(f"--map is not used by {job}")
+    terrain = None
     if args.terrain is not None:
         if args.terrain != "parcel-f" and not os.path.isfile(args.terrain):
             raise RunInputError(f"--terrain {args.terrain}: no such file (or 'parcel-f')")
-        warnings.append("--terrain is not used by the copter's mission job")
-    mission = read_mission(args.mission)  # MissionFileError: path:line: what
-    if not mission.body:
-        raise RunInputError(f"{args.mission}: the mission has no items to fly")
+        if plane:
+            terrain = open_terrain(args.terrain)  # MissionFileError: the DEM cannot be read
+        else:
+            warnings.append(f"--terrain is not used by {job}")
+    mission = None
+    if args.mission is not None:
+        mission = read_mission(args.mission)  # MissionFileError: path:line: what
+        if not mission.body:
+            raise RunInputError(f"{args.mission}: the mission has no items to fly")
+        if plane:
+            try:
+                check_survey_mission(mission)
+            except SurveyJobError as exc:
+                raise RunInputError(f"{args.mission}: {exc}") from None
     out = None
     if args.out is not None:
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise RunInputError(f"--out {args.out}: exists and is not a directory")
     return _Inputs(VehicleKind(args.vehicle), args.connect, args.mission, mission, out,
-                   args.timeout_s, args.max_time_s, tuple(warnings))
+                   args.timeout_s, args.max_time_s, tuple(warnings),
+                   (args.controller or PLANE_CONTROLLERS[0]) if plane else None, terrain)
 
 
 class _Outputs:
     """run.tlog, telemetry.csv and metrics.json in `out` (or nothing, without --out); each
     written under a temporary name and renamed into place by `finish`."""
 
-    def __init__(self, out: Path | None) -> None:
+    def __init__(self, out: Path | None, control_columns: tuple[str, ...] = ()) -> None:
         self.out = out
+        self.control_columns = control_columns
+        # with control columns the rows are kept until the end, where each commanded state's
+        # row gets its controller's columns (the command is made after its row is seen)
+        self.rows: list[tuple[Any, ...]] = []
+        self.control: dict[int, tuple[Any, ...]] = {}
         self._token = secrets.token_hex(4)
         self.tlog_part: Path | None = None
         self._csv_part: Path | None = None
@@ -159,21 +211,29 @@ class _Outputs:
         except OSError as exc:
             raise RunInputError(f"--out {out}: {exc.strerror or exc}") from None
         self._csv = csv.writer(self._csv_file)
-        self._csv.writerow(_CSV_COLUMNS)
+        self._csv.writerow(_CSV_COLUMNS + control_columns)
 
     def on_state(self, msg: Message) -> None:
-        if self._csv is None:
-            return
         vehicle = self.vehicle
         mode, armed = (vehicle.mode, int(vehicle.armed)) if vehicle is not None else ("", 0)
         q = msg.q
-        self._csv.writerow((msg.time_usec / 1e6, msg.x, msg.y, msg.z, q[0], q[1], q[2], q[3],
-                            msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed,
-                            msg.yawspeed, mode, armed))
+        row = (msg.time_usec / 1e6, msg.x, msg.y, msg.z, q[0], q[1], q[2], q[3], msg.vx,
+               msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed, mode, armed)
+        if self.control_columns:
+            self.rows.append((int(msg.time_usec), *row))
+        elif self._csv is not None:
+            self._csv.writerow(row)
+
+    def on_step(self, record: StepRecord) -> None:
+        self.control[round(record.time_s * 1e6)] = control_row(record)
 
     def finish(self, metrics: dict[str, Any]) -> None:
         if self.out is None:
             return
+        if self._csv is not None and self.control_columns:
+            blank = ("",) * len(self.control_columns)
+            for stamp, *row in self.rows:
+                self._csv.writerow((*row, *self.control.get(stamp, blank)))
         if self._csv_file is not None:
             self._csv_file.close()
             self._csv_file = self._csv = None
@@ -206,7 +266,7 @@ class _ModeLog:
 
 
 async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
-                   on_open: Callable[[Link], None]) -> MissionReport:
+                   on_open: Callable[[Link], None]) -> MissionReport | SurveyReport:
     settings = VehicleSettings(connect_timeout_s=inputs.timeout_s,
                                tlog_path=os.fspath(outputs.tlog_part)
                                if outputs.tlog_part is not None else None)
@@ -215,9 +275,12 @@ async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
         if vehicle.kind is not inputs.vehicle:
             raise RunInputError(f"--vehicle {inputs.vehicle.value}: the autopilot at "
                                 f"{inputs.url} is a {vehicle.kind.value}")
+        what = inputs.mission_path or "the mission on board"
+        if inputs.vehicle is VehicleKind.PLANE:
+            what = f"the survey of {what} with the {inputs.controller}"
         print(f"companion run: {vehicle.kind.value} ({vehicle.flavour.value}, system "
-              f"{vehicle.target[0]}, {vehicle.mode}) on {inputs.url}: flying "
-              f"{inputs.mission_path}", flush=True)
+              f"{vehicle.target[0]}, {vehicle.mode}) on {inputs.url}: flying {what}",
+              flush=True)
         outputs.vehicle = vehicle
         modes = _ModeLog(vehicle)
 
@@ -229,8 +292,17 @@ async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
             try:
                 async with OffboardRunner(vehicle, on_state=on_state) as runner:
                     try:
-                        report = await fly_mission(vehicle, runner, inputs.mission,
-                                                   max_duration_s=inputs.max_time_s)
+                        report: MissionReport | SurveyReport
+                        if inputs.vehicle is VehicleKind.PLANE:
+                            job = SurveyJobSettings(tube=inputs.controller == "trmpc",
+                                                    max_duration_s=inputs.max_time_s)
+                            report = await fly_survey(vehicle, runner, inputs.mission,
+                                                      inputs.terrain, job,
+                                                      on_step=outputs.on_step)
+                        else:
+                            assert inputs.mission is not None
+                            report = await fly_mission(vehicle, runner, inputs.mission,
+                                                       max_duration_s=inputs.max_time_s)
                     finally:
                         stats = runner.stats
                         metrics["states"] = {
@@ -287,19 +359,43 @@ async def _run_session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, An
         return 1, str(exc)
     except ProtocolError as exc:  # the vehicle refused or did not answer a command
         return 1, f"the vehicle did not do as asked: {exc}"
-    metrics["mission"].update(items_sent=report.items_sent, last_seq=report.last_seq,
-                              reached=list(report.reached), mode=report.mission_mode,
-                              started_s=report.started_s, ended_s=report.ended_s)
+    except SurveyJobError as exc:  # the mission on board is no survey this job can fly
+        raise RunInputError(f"the mission: {exc}") from None
+    if isinstance(report, SurveyReport):
+        metrics["mission"].update(started_s=report.started_s, ended_s=report.ended_s,
+                                  reached=report.reached)
+        metrics["survey"] = survey_section(report)
+        if outputs.out is not None:
+            metrics["pictures"] = write_pictures(outputs.out, report,
+                                                 _track(outputs.rows, report),
+                                                 inputs.terrain)
+    else:
+        metrics["mission"].update(items_sent=report.items_sent, last_seq=report.last_seq,
+                                  reached=list(report.reached), mode=report.mission_mode,
+                                  started_s=report.started_s, ended_s=report.ended_s)
     if report.outcome is JobOutcome.DONE:
         return 0, report.reason
     return 1, report.reason
+
+
+def _track(rows: list[tuple[Any, ...]], report: SurveyReport) -> Any:
+    """(n, 4) time, north, east, altitude AMSL of every state (for the 3D picture)."""
+    import numpy as np
+
+    home_amsl = report.home.alt_m if report.home is not None else 0.0
+    if not rows:
+        return np.zeros((0, 4))
+    data = np.array([(r[1], r[2], r[3], r[4]) for r in rows], dtype=float)
+    data[:, 3] = home_amsl + report.home_ned_m[2] - data[:, 3]
+    return data
 
 
 def run_command(args: argparse.Namespace) -> int:
     """`companion run`; returns the exit status (see the module docstring)."""
     try:
         inputs = _inputs(args)
-        outputs = _Outputs(inputs.out)
+        outputs = _Outputs(inputs.out, CONTROL_COLUMNS if inputs.vehicle is VehicleKind.PLANE
+                           else ())
     except (RunInputError, MissionIoError, MissionJobError) as exc:
         print(f"companion run: {exc}", file=sys.stderr)
         return 2
@@ -307,7 +403,9 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"companion run: warning: {warning}", file=sys.stderr)
     metrics: dict[str, Any] = {
         "command": "companion run", "vehicle": inputs.vehicle.value, "flavour": None,
-        "system_id": None, "job": "mission", "outcome": "aborted", "reason": "",
+        "system_id": None,
+        "job": "plane-survey" if inputs.vehicle is VehicleKind.PLANE else "mission",
+        "outcome": "aborted", "reason": "",
         "durations": {"wall_s": 0.0, "vehicle_s": 0.0},
         "mission": {"file": inputs.mission_path}, "mode_changes": [],
     }

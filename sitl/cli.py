@@ -68,8 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="degrees, degrees, metres AMSL (ALT only without --terrain)")
     parser.add_argument("--wind", metavar="SPEED,DIR",
                         help="m/s, degrees it blows from (a negative SPEED blows from DIR+180)")
-    parser.add_argument("--turbulence", type=float, metavar="SIGMA",
-                        help="Dryden turbulence intensity, m/s")
+    parser.add_argument("--turbulence", metavar="SIGMA[,SIGMA_V,SIGMA_W]",
+                        help="Dryden turbulence intensity, m/s: one for all three axes, or "
+                             "along-wind, cross-wind, vertical (e.g. 1,0,0: gusts along "
+                             "--wind's direction only)")
     parser.add_argument("--terrain", metavar="FILE",
                         help="GeoTIFF DEM (m AMSL), or 'parcel-f' for the built-in hillside")
     pace = parser.add_mutually_exclusive_group()
@@ -111,11 +113,13 @@ def settings_from_args(args: argparse.Namespace) -> AutopilotSettings:
         if speed < 0:  # a negative speed blows the other way: from DIR + 180
             speed, direction = -speed, direction + 180.0
         direction %= 360.0
-        sigma = args.turbulence if args.turbulence is not None else 0.0
-        if not math.isfinite(sigma) or sigma < 0:
-            raise UsageError(f"--turbulence must be >= 0, not {sigma:g}")
+        sigmas = (_floats(args.turbulence, "--turbulence", (1, 3))
+                  if args.turbulence is not None else [0.0])
+        if min(sigmas) < 0:
+            raise UsageError(f"--turbulence must be >= 0, not {args.turbulence}")
+        sigma = (sigmas[0],) * 3 if len(sigmas) == 1 else (sigmas[0], sigmas[1], sigmas[2])
         wind = WindParams(speed_m_s=speed, from_deg=direction,
-                          sigma_m_s=(sigma, sigma, sigma), turbulence_from_deg=direction)
+                          sigma_m_s=sigma, turbulence_from_deg=direction)
     if args.speedup is not None and not (math.isfinite(args.speedup) and args.speedup > 0):
         raise UsageError(f"--speedup must be > 0, not {args.speedup}")
     if args.spin_ms != 0 and not args.lockstep:

@@ -57,8 +57,12 @@ def run_main(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, 
 
 
 @pytest.mark.parametrize(("extra", "says"), [
-    (["--vehicle", "plane"], "--vehicle plane: the plane's job (the terrain-following survey "
-                             "with the tube MPC, issue 8 §4) is not built yet"),
+    (["--vehicle", "plane", "--controller", "pid"],
+     "--controller pid: the plane's job flies 'trmpc' (the tube MPC) or 'mpc'"),
+    (["--vehicle", "plane", "--mission", "M"],
+     "the mission has no DO_LAND_START: the companion hands the landing back"),
+    (["--vehicle", "plane", "--terrain", "/nonexistent.tif"],
+     "--terrain /nonexistent.tif: no such file (or 'parcel-f')"),
     (["--vehicle", "rover4ws"], "the rover's job (row following, its own issue) is not built"),
     (["--vehicle", "copter"], "--vehicle copter needs --mission FILE"),
     (["--vehicle", "copter", "--controller", "trmpc", "--mission", "M"],

@@ -95,6 +95,13 @@ class ControlStatus:
     lateral: SubsystemStatus
     reference_clamped: bool  # the reference was outside the trim table and was clamped
     reference_governed: bool  # the altitude or yaw error was clamped (see the module doc)
+    # the trim this step was taken about: its flight-path angle and turn rate (after the
+    # slew limits), its state (at the reference's altitude and yaw, before the governor) and
+    # its inputs; what the constraints of docs/control.md §2 are relative to
+    flight_path_angle_rad: float = math.nan
+    turn_rate_rad_s: float = math.nan
+    reference_state: np.ndarray | None = None
+    trim_inputs: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -170,6 +177,21 @@ class FlyingWingController:
         x_ref[YAW] = reference.yaw_rad
         return x_ref, vals[STATE_SIZE:], clamped
 
+    def feasible(self, state: np.ndarray, reference: FlightReference) -> bool:
+        """Whether both subsystems' QPs have a solution from `state` for `reference` (its
+        trim, the altitude and yaw errors clamped as the reference governor would): whether
+        the controller can take over here. An MPC can only start inside its feasible set, and
+        the plain MPC's fallback (the shifted plan, open loop) does not bring it back; no side
+        effect on the controller."""
+        if state.shape != (STATE_SIZE,):
+            raise ControlSettingsError(f"state: shape {state.shape}, expected ({STATE_SIZE},)")
+        x_ref, _, _ = self.reference_state(reference)
+        dev = state - x_ref
+        dev[YAW] = wrap_angle(float(dev[YAW]))
+        for index, limit in ((ALTITUDE, self._h_limit), (YAW, self._yaw_limit)):
+            dev[index] = min(max(float(dev[index]), -limit), limit)
+        return self._lon.feasible(dev[_LON_X]) and self._lat.feasible(dev[_LAT_X])
+
     def control(self, state: np.ndarray,
                 reference: FlightReference) -> tuple[np.ndarray, ControlStatus]:
         """Inputs (throttle, elevator_rad, aileron_rad) for this step, and what happened."""
@@ -186,6 +208,7 @@ class FlyingWingController:
             gamma, turn = shaped
         self._shaped = (gamma, turn)
         x_ref, u_ref, clamped = self.reference_state(reference, gamma, turn)
+        x_ref_guidance = x_ref.copy()
         dev = state - x_ref
         dev[YAW] = wrap_angle(float(dev[YAW]))
         for index, limit in ((ALTITUDE, self._h_limit), (YAW, self._yaw_limit)):
@@ -209,7 +232,8 @@ class FlyingWingController:
         u = u_ref.copy()
         u[_LON_U] += du_lon
         u[_LAT_U] += du_lat
-        return u, ControlStatus(st_lon, st_lat, clamped, governed)
+        return u, ControlStatus(st_lon, st_lat, clamped, governed, gamma, turn, x_ref_guidance,
+                                u_ref)
 
 
 

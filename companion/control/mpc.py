@@ -263,6 +263,13 @@ class LinearMpc:
         self.solver.forget()
         return lo
 
+    def feasible(self, x: np.ndarray) -> bool:
+        """Whether the QP has a solution from z_0 = x (no side effect but the solver's warm
+        start, which is forgotten)."""
+        ok = self._solve(x)[1] is not None
+        self.solver.forget()
+        return ok
+
     def reset(self) -> None:
         """Forget the plan and the nominal state (e.g. when the loop (re)starts)."""
         self._plan = None

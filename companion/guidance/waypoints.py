@@ -169,6 +169,15 @@ class WaypointGuidance:
     def done(self) -> bool:
         return self.phase is Phase.DONE
 
+    def start_at(self, target: int) -> None:
+        """Fly towards waypoint `target` from here on: its approach for the first waypoint,
+        else the leg from the one before (its turn phase), as if the vehicle had just reached
+        that one (e.g. taking over from an autopilot that is already on the route)."""
+        if not 0 <= target < len(self.waypoints):
+            raise GuidanceError(f"no waypoint {target} (the route has {len(self.waypoints)})")
+        self.target = target
+        self.phase = Phase.APPROACH if target == 0 else Phase.TURN
+
     def _leg(self) -> tuple[Waypoint, Waypoint] | None:
         if self.phase in (Phase.TURN, Phase.STRAIGHT) and self.target > 0:
             return self.waypoints[self.target - 1], self.waypoints[self.target]

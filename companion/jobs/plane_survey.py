@@ -38,7 +38,7 @@ from companion.control import (
     design_controller,
     design_model,
 )
-from companion.errors import CompanionError
+from companion.errors import CompanionError, VehicleError
 from companion.estimation.state import FlyingWingStateBuilder
 from companion.estimation.wind import WindEstimator, WindEstimatorSettings
 from companion.guidance import GuidanceSettings, Waypoint, WaypointGuidance
@@ -46,6 +46,7 @@ from companion.guidance.route import Lane, RoutePoint, route_from_mission, surve
 from companion.jobs.survey_control import (
     ActuatorEncoder,
     ArduPlaneRcEncoder,
+    HeadingShaping,
     Px4ActuatorEncoder,
     StepRecord,
     SurveyController,
@@ -56,6 +57,7 @@ from companion.services.offboard import (
     HandBack,
     JobOutcome,
     JobReport,
+    OdometryState,
     OffboardRunner,
     ardupilot_manual_rc,
     px4_offboard,
@@ -63,7 +65,7 @@ from companion.services.offboard import (
 from companion.vehicle import Vehicle
 from mission_io.ardupilot_rc import ArduPlaneRcMapping, RcMappingError
 from mission_io.geo import GeoPoint
-from mission_io.mission import Mission
+from mission_io.mission import CMD_NAV_WAYPOINT, Mission
 from mission_io.modes import Flavour
 from mission_io.terrain import Terrain
 
@@ -79,17 +81,22 @@ class SurveyJobError(CompanionError, ValueError):
 @dataclass(frozen=True)
 class SurveyJobSettings:
     """- `tube`: the TRMPC (True) or the plain MPC baseline.
-    - `guidance`, `wind`: their settings; the guidance's speed is the survey's V_ref.
-    - `state_rate_hz`: ODOMETRY's rate (the runner asks for it); VFR_HUD is asked for at the
-      same rate (the wind estimator's airspeed).
+    - `guidance`, `wind`: their settings; the guidance's speed is the survey's V_ref. The
+      CTE rule aims 80 m ahead on the leg (the guidance's default is 40 m): the shaped
+      turn's roll-in takes ~4-5 s, some 50-60 m at 12 m/s, and with 40 m the lateral loop
+      overshot a lane by up to ±40 m in S-curves (measured on the SITL).
+    - `airspeed_rate_hz`: VFR_HUD's rate (the wind estimator's airspeed; fused when new).
+    - `shaping`: the heading reference's turn (bank, roll-in), `HeadingShaping`.
     - `max_duration_s`: vehicle time from the start to the landing.
     - `parameter_timeout_s`: per parameter read (ArduPlane's RC calibration).
     """
 
     tube: bool = True
-    guidance: GuidanceSettings = field(default_factory=GuidanceSettings)
+    guidance: GuidanceSettings = field(default_factory=lambda: GuidanceSettings(
+        lookahead_m=80.0, crab_time_constant_s=6.0))
     wind: WindEstimatorSettings = field(default_factory=WindEstimatorSettings)
-    state_rate_hz: float = 50.0
+    shaping: HeadingShaping = field(default_factory=HeadingShaping)
+    airspeed_rate_hz: float = 10.0
     max_duration_s: float = 3600.0
     parameter_timeout_s: float = 2.0
 
@@ -131,15 +138,32 @@ class SurveyReport:
     wind_fused: dict[str, int] = field(default_factory=dict)
     reached: list[int] = field(default_factory=list)
     rc_mapping: dict[str, float] | None = None
+    takeover_target: int | None = None  # the route index guidance started towards
+    controller_model: FlyingWingController | None = None
+    home: GeoPoint | None = None
+    home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+def check_survey_mission(mission: Mission) -> None:
+    """What can be checked before connecting: a DO_LAND_START with NAV_WAYPOINTs before it
+    (SurveyJobError otherwise)."""
+    body = mission.body
+    land = [i for i, item in enumerate(body) if item.command == mavlink.MAV_CMD_DO_LAND_START]
+    if not land:
+        raise SurveyJobError("the mission has no DO_LAND_START: the companion hands the "
+                             "landing back to the autopilot there, so it needs one")
+    waypoints = [item for item in body[:land[0]] if item.command == CMD_NAV_WAYPOINT]
+    if len(waypoints) < 2:
+        raise SurveyJobError(f"the mission has {len(waypoints)} NAV_WAYPOINT before its "
+                             f"DO_LAND_START (item {body[land[0]].seq}): the survey route "
+                             "needs at least 2")
 
 
 def plan_survey(mission: Mission, home_lat_deg: float, home_lon_deg: float, home_amsl_m: float,
                 home_ned_m: tuple[float, float, float], terrain: Terrain | None) -> SurveyPlan:
     """The route (NAV_WAYPOINTs before DO_LAND_START), its lanes, and the survey height."""
+    check_survey_mission(mission)
     land_start = [i.seq for i in mission.body if i.command == mavlink.MAV_CMD_DO_LAND_START]
-    if not land_start:
-        raise SurveyJobError("the mission has no DO_LAND_START: the companion hands the "
-                             "landing back to the autopilot there, so it needs one")
     terrain_fn: Callable[[float, float], float] | None = (
         None if terrain is None else terrain.height_m)
     try:
@@ -186,8 +210,8 @@ async def read_rc_mapping(vehicle: Vehicle, timeout_s: float) -> ArduPlaneRcMapp
             value = await vehicle.get_parameter(name, timeout_s=timeout_s)
             if value is None:
                 if name not in _OPTIONAL_RC:
-                    raise SurveyJobError(f"the autopilot has no parameter {name}: the RC "
-                                         "override needs its RC calibration")
+                    raise VehicleError(f"the autopilot did not answer for parameter {name}: "
+                                       "the RC override needs its RC calibration")
                 value = _OPTIONAL_RC[name]
             values[name] = value
         return values[name]
@@ -200,19 +224,22 @@ async def read_rc_mapping(vehicle: Vehicle, timeout_s: float) -> ArduPlaneRcMapp
     try:
         return ArduPlaneRcMapping.from_parameters(values.__getitem__)
     except RcMappingError as exc:
-        raise SurveyJobError(f"the autopilot's RC calibration: {exc}") from None
+        raise VehicleError(f"the autopilot's RC calibration: {exc}") from None
 
 
 class _Watch:
     """The flight's progress from the autopilot's messages (receive callback): resolves
     `takeover` when the mission reaches the route's first waypoint, `finished` at the end."""
 
-    def __init__(self, vehicle: Vehicle, runner: OffboardRunner, first_wire_seq: int,
-                 last_wire_seq: int, auto_mode: int, max_duration_s: float) -> None:
+    def __init__(self, vehicle: Vehicle, runner: OffboardRunner, survey: SurveyController,
+                 route_wire_seqs: tuple[int, ...], last_wire_seq: int, auto_mode: int,
+                 max_duration_s: float) -> None:
         loop = asyncio.get_running_loop()
         self.vehicle = vehicle
         self.runner = runner
-        self.first_wire_seq = first_wire_seq
+        self.survey = survey
+        self.route_wire_seqs = route_wire_seqs
+        self.first_wire_seq = route_wire_seqs[0]
         self.last_wire_seq = last_wire_seq
         self.auto_mode = auto_mode
         self.max_duration_us = max_duration_s * 1e6
@@ -225,6 +252,7 @@ class _Watch:
         self.first_usec: int | None = None
         self.last_usec: int | None = None
         self.takeover_usec: int | None = None
+        self.takeover_target: int | None = None
         self.ended_usec: int | None = None
 
     def finish(self, outcome: JobOutcome, reason: str) -> None:
@@ -244,12 +272,8 @@ class _Watch:
             if t - self.first_usec > self.max_duration_us:
                 self.finish(JobOutcome.ABORTED, "the flight ran past "
                             f"{self.max_duration_us / 1e6:g} s of vehicle time")
-            elif self.phase == "takeoff" and self.started and \
-                    self.current >= self.first_wire_seq and not self.takeover.done():
-                # hold this state: the take-over's mode change goes out before it is answered
-                self.runner.reserve_hold()
-                self.takeover_usec = t
-                self.takeover.set_result(None)
+            elif self.phase == "takeoff" and not self.takeover.done():
+                self._before_takeover(t, msg)
         elif kind == "MISSION_CURRENT":
             self.current = max(self.current, int(msg.seq))
         elif kind == "MISSION_ITEM_REACHED":
@@ -263,6 +287,25 @@ class _Watch:
         elif kind == "HEARTBEAT":
             self._on_heartbeat(msg)
 
+    def _before_takeover(self, t: int, msg: Message) -> None:
+        state = OdometryState.from_message(msg)
+        self.survey.observe(state)
+        if not self.started or self.current < self.first_wire_seq:
+            return
+        if self.current > self.route_wire_seqs[-1]:
+            self.finish(JobOutcome.ABORTED, "the autopilot flew past the survey's last "
+                        "waypoint before the state entered the controller's feasible set")
+            return
+        target = next(i for i, seq in enumerate(self.route_wire_seqs) if seq >= self.current)
+        if not self.survey.can_take_over(state, target):
+            return  # not yet: e.g. still in the take-off's climb
+        # hold the next state: the take-over's mode change goes out before it is answered
+        self.runner.reserve_hold()
+        self.survey.start_at(target)
+        self.takeover_usec = t
+        self.takeover_target = target
+        self.takeover.set_result(None)
+
     def _on_heartbeat(self, msg: Message) -> None:
         mode = int(msg.custom_mode)
         armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -270,6 +313,8 @@ class _Watch:
             self.started = mode == self.auto_mode and armed
             return
         if self.phase == "survey":
+            if not armed:
+                self.finish(JobOutcome.ABORTED, "disarmed during the survey")
             return  # the runner watches its own mode (the pilot wins)
         if not armed:
             if self.phase == "landing" and (self.last_wire_seq in self.reached
@@ -291,6 +336,22 @@ def _seconds(usec: int | None) -> float | None:
     return None if usec is None else usec / 1e6
 
 
+async def _survey(runner: OffboardRunner, survey: SurveyController, path: CommandPath,
+                  handback: HandBack,
+                  finished: asyncio.Future[tuple[JobOutcome, str]]) -> JobReport | None:
+    """The companion's part, from the held take-over state to the hand-back; cut short
+    (None) when the flight ends meanwhile (a crash, a disarm, the link)."""
+    try:
+        async with asyncio.TaskGroup() as group:
+            task = group.create_task(runner.run(survey, path, handback, held=True))
+            await asyncio.wait((task, finished), return_when=asyncio.FIRST_COMPLETED)
+            if not task.done():  # the flight ended under the companion: stop commanding
+                task.cancel()
+    except ExceptionGroup as group_error:  # the job's own error (e.g. the controller's)
+        raise group_error.exceptions[0] from None
+    return None if task.cancelled() else task.result()
+
+
 async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission | None,
                      terrain: Terrain | None, settings: SurveyJobSettings,
                      on_step: Callable[[StepRecord], None] | None = None) -> SurveyReport:
@@ -300,6 +361,7 @@ async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission 
     home_msg = vehicle.latest("HOME_POSITION")
     home_ned = (0.0, 0.0, 0.0) if home_msg is None else (
         float(home_msg.x), float(home_msg.y), float(home_msg.z))
+    upload = mission is not None
     if mission is None:
         mission = await vehicle.download_mission()
     plan = plan_survey(mission, home.lat_deg, home.lon_deg, home.alt_amsl_m, home_ned, terrain)
@@ -313,31 +375,41 @@ async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission 
         rc = await read_rc_mapping(vehicle, settings.parameter_timeout_s)
         encoder, path, auto = ArduPlaneRcEncoder(rc), ardupilot_manual_rc(), "AUTO"
 
+    last_hud: list[Message] = []
+
     def airspeed() -> float | None:
+        """VFR_HUD's true airspeed when a new one came since the last step, else None."""
         hud = vehicle.latest("VFR_HUD")
-        return None if hud is None else float(hud.airspeed)
+        if hud is None or (last_hud and last_hud[0] is hud):
+            return None
+        last_hud[:] = [hud]
+        return float(hud.airspeed)
 
     survey = SurveyController(controller, WaypointGuidance(plan.local_waypoints,
                                                            settings.guidance),
                               FlyingWingStateBuilder(home.alt_amsl_m, home_ned),
-                              WindEstimator(settings.wind), encoder, airspeed, on_step)
+                              WindEstimator(settings.wind), encoder, airspeed, on_step,
+                              settings.shaping)
     report = SurveyReport(JobOutcome.ABORTED, "", plan, flavour.value, path.name,
-                          "trmpc" if settings.tube else "mpc", records=survey.records)
+                          "trmpc" if settings.tube else "mpc", records=survey.records,
+                          controller_model=controller,
+                          home=GeoPoint(home.lat_deg, home.lon_deg, home.alt_amsl_m),
+                          home_ned_m=home_ned)
     if rc is not None:
         report.rc_mapping = {"mixing_gain": rc.mixing_gain, "roll_channel": rc.roll_channel,
                              "pitch_channel": rc.pitch_channel,
                              "throttle_channel": rc.throttle_channel}
-    await vehicle.set_message_rate("VFR_HUD", settings.state_rate_hz)
     wire_of = {p.seq: vehicle.wire_seq(plan.mission, p.seq) for p in plan.route}
     land_wire = vehicle.wire_seq(plan.mission, plan.land_start_seq)
     last_wire = vehicle.wire_seq(plan.mission, len(plan.mission.items) - 1)
-    watch = _Watch(vehicle, runner, wire_of[plan.route[0].seq], last_wire,
-                   vehicle.modes.number(auto), settings.max_duration_s)
+    watch = _Watch(vehicle, runner, survey, tuple(wire_of[p.seq] for p in plan.route),
+                   last_wire, vehicle.modes.number(auto), settings.max_duration_s)
     types = ["MISSION_ITEM_REACHED", "MISSION_CURRENT", "HEARTBEAT", "STATUSTEXT",
              STATE_MESSAGE]
     with contextlib.ExitStack() as stack:
         async with runner.hold():
-            if mission is not None:
+            await vehicle.set_message_rate("VFR_HUD", settings.airspeed_rate_hz)
+            if upload:
                 await vehicle.upload_mission(plan.mission)
             stack.enter_context(vehicle.link.listen(types, watch.on_message,
                                                     source=vehicle.target))
@@ -350,11 +422,12 @@ async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission 
                                return_when=asyncio.FIRST_COMPLETED)
             if watch.takeover.done() and not watch.takeover.cancelled():
                 watch.phase = "survey"
-                job = await runner.run(survey, path, HandBack(auto, mission_item=land_wire),
-                                       held=True)
+                job = await _survey(runner, survey, path, HandBack(auto, mission_item=land_wire),
+                                    watch.finished)
                 report.job = job
                 watch.phase = "landing"
-                if job.outcome is not JobOutcome.DONE or not job.handed_back:
+                if job is not None and (job.outcome is not JobOutcome.DONE
+                                        or not job.handed_back):
                     watch.finish(JobOutcome.ABORTED, job.reason)
             done, _ = await asyncio.wait((watch.finished,), timeout=bound_s)
             if not done:
@@ -368,6 +441,7 @@ async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission 
     report.outcome, report.reason = outcome, reason
     report.started_s = _seconds(watch.first_usec)
     report.takeover_s = _seconds(watch.takeover_usec)
+    report.takeover_target = watch.takeover_target
     if report.job is not None:
         report.handback_s = report.job.ended_s
     report.ended_s = _seconds(watch.ended_usec)
@@ -380,6 +454,15 @@ async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission 
     return report
 
 
-__all__ = ["SurveyJobError", "SurveyJobSettings", "SurveyPlan", "SurveyReport",
-           "build_controller", "fly_survey", "plan_survey", "read_rc_mapping"]
+__all__ = [
+    "SurveyJobError",
+    "SurveyJobSettings",
+    "SurveyPlan",
+    "SurveyReport",
+    "build_controller",
+    "check_survey_mission",
+    "fly_survey",
+    "plan_survey",
+    "read_rc_mapping",
+]
 

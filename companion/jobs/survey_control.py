@@ -42,7 +42,7 @@ from companion.control import (
     PlanSource,
     wrap_angle,
 )
-from companion.estimation.state import FlyingWingStateBuilder
+from companion.estimation.state import FlyingWingState, FlyingWingStateBuilder
 from companion.estimation.wind import WindEstimator
 from companion.guidance import Phase, WaypointGuidance
 from companion.services.offboard import OdometryState
@@ -167,16 +167,18 @@ class StepRecord:
     speed_ref_m_s: float
     height_ref_m: float  # AMSL
     yaw_ref_rad: float
-    flight_path_ref_rad: float
-    turn_rate_ref_rad_s: float
+    flight_path_ref_rad: float  # the trim's, as the controller used it (slew-limited)
+    turn_rate_ref_rad_s: float  # likewise
     phase: str
     target: int  # the route index flown towards
     cross_track_m: float
     inputs: np.ndarray  # (3,) throttle, elevator_rad, aileron_rad as the controller gave them
     trim_inputs: np.ndarray  # (3,) the reference's trim inputs
+    reference_state: np.ndarray  # (12,) the reference's trim state at h_ref, psi_ref
     plans: tuple[str, str]  # lon, lat: the plan applied
     qp_ok: bool
     reference_governed: bool
+    reference_clamped: bool
     limited: bool  # the command was limited on its way out
     solve_time_s: float  # both QPs, as the solver reports
     step_s: float  # this whole step (wall clock: on a loaded machine, waits count)
@@ -200,6 +202,7 @@ class SurveyController:
         self.on_step = on_step
         self.records: list[StepRecord] = []
         self._last_time_s: float | None = None
+        self._yaw_ref: float | None = None
         self.limited_steps = 0
         self.failed_steps = 0
         controller.reset()
@@ -207,6 +210,38 @@ class SurveyController:
     @property
     def done(self) -> bool:
         return self.guidance.done
+
+    def observe(self, state: OdometryState) -> None:
+        """A state before the take-over: the wind estimate runs from the start, so that it
+        has converged when the controller needs it."""
+        st = self._state(state)
+        self.wind.update(self._dt(st.time_s), st.velocity_ned_m_s, st.body_y_ned,
+                         self.airspeed())
+
+    def can_take_over(self, state: OdometryState, target: int) -> bool:
+        """Whether the controller's QPs are feasible from `state` for the first reference
+        it would fly towards route waypoint `target` (its speed and height, the aircraft's
+        heading and turn rate): `FlyingWingController.feasible`."""
+        st = self._state(state)
+        x = st.x
+        waypoint = self.guidance.waypoints[target]
+        reference = FlightReference(self.guidance.settings.speed_m_s, waypoint.height_m,
+                                    float(x[8]), 0.0, _yaw_rate(x))
+        return self.controller.feasible(st.air_relative(self.wind.estimate.ned_m_s), reference)
+
+    def start_at(self, target: int) -> None:
+        """Guidance starts towards route waypoint `target` (see `WaypointGuidance.start_at`)."""
+        self.guidance.start_at(target)
+
+    def _state(self, state: OdometryState) -> FlyingWingState:
+        return self.state_builder.build(state.time_usec, state.frame_id, state.child_frame_id,
+                                        state.position_m, state.quaternion, state.velocity_m_s,
+                                        state.rates_rad_s)
+
+    def _dt(self, time_s: float) -> float:
+        dt = NOMINAL_DT_S if self._last_time_s is None else max(time_s - self._last_time_s, 0.0)
+        self._last_time_s = time_s
+        return dt
 
     def _leg_climb_rad(self) -> float:
         g = self.guidance
@@ -219,27 +254,27 @@ class SurveyController:
 
     def step(self, state: OdometryState) -> Sequence[Message]:
         started = time.perf_counter()
-        st = self.state_builder.build(state.time_usec, state.frame_id, state.child_frame_id,
-                                      state.position_m, state.quaternion, state.velocity_m_s,
-                                      state.rates_rad_s)
-        dt = NOMINAL_DT_S if self._last_time_s is None else max(st.time_s - self._last_time_s,
-                                                                 0.0)
-        self._last_time_s = st.time_s
+        st = self._state(state)
+        dt = self._dt(st.time_s)
         airspeed = self.airspeed()
         wind = self.wind.update(dt, st.velocity_ned_m_s, st.body_y_ned, airspeed)
         x = st.x
-        ref = self.guidance.update(float(x[0]), float(x[1]), float(x[8]), dt, st.course_rad)
+        # guidance's crab filter is fed the heading REFERENCE, not the measured heading: it
+        # then learns the heading to command for the course it wants (wind crab plus the
+        # controller's steady heading error, which the MPC, without integral action, leaves;
+        # docs/control.md §9), instead of turning that error into a standing cross-track
+        # error of look-ahead x tan(error)
+        heading = float(x[8]) if self._yaw_ref is None else self._yaw_ref
+        ref = self.guidance.update(float(x[0]), float(x[1]), heading, dt, st.course_rad)
         if len(self.records) == 0:  # the take-over: the shaped turn starts as the aircraft's
-            roll, pitch = float(x[6]), float(x[7])
-            rate = (float(x[10]) * math.sin(roll) + float(x[11]) * math.cos(roll)) / max(
-                math.cos(pitch), 0.1)
-            self.shaper.reset(float(x[8]), rate)
+            self.shaper.reset(float(x[8]), _yaw_rate(x))
         yaw_ref, turn_rate = self.shaper.update(ref.target_yaw_rad, float(x[8]), dt)
+        self._yaw_ref = yaw_ref
         gamma = self._leg_climb_rad()
         x_air = st.air_relative(wind.ned_m_s)
         reference = FlightReference(ref.speed_m_s, ref.height_m, yaw_ref, gamma, turn_rate)
         u, status = self.controller.control(x_air, reference)
-        _, trim_u, _ = self.controller.reference_state(reference)
+        assert status.trim_inputs is not None and status.reference_state is not None
         command = FlyingWingCommand(aileron_rad=float(u[2]), elevator_rad=float(u[1]),
                                     throttle=float(u[0]))
         messages, limited = self.encoder.encode(command)
@@ -250,15 +285,23 @@ class SurveyController:
         record = StepRecord(
             st.time_s, x, x_air, (wind.north_m_s, wind.east_m_s),
             math.nan if airspeed is None else airspeed, ref.speed_m_s, ref.height_m,
-            yaw_ref, gamma, turn_rate, ref.phase.value, ref.target, ref.cross_track_m,
-            np.asarray(u, dtype=float).copy(), np.asarray(trim_u, dtype=float).copy(),
+            yaw_ref, status.flight_path_angle_rad, status.turn_rate_rad_s, ref.phase.value,
+            ref.target, ref.cross_track_m, np.asarray(u, dtype=float).copy(),
+            status.trim_inputs, status.reference_state,
             (status.longitudinal.plan.value, status.lateral.plan.value), status.ok,
-            status.reference_governed, limited, status.solve_time_s,
+            status.reference_governed, status.reference_clamped, limited, status.solve_time_s,
             time.perf_counter() - started)
         self.records.append(record)
         if self.on_step is not None:
             self.on_step(record)
         return messages
+
+
+def _yaw_rate(x: np.ndarray) -> float:
+    """The heading's rate of the 12-state: (q sin(phi) + r cos(phi)) / cos(theta)."""
+    roll, pitch = float(x[6]), float(x[7])
+    return (float(x[10]) * math.sin(roll) + float(x[11]) * math.cos(roll)) / max(
+        math.cos(pitch), 0.1)
 
 
 SHIFTED = PlanSource.SHIFTED_PLAN.value

@@ -365,6 +365,8 @@ class OffboardRunner:
         stats = self.stats
         stats.answered += 1
         if job is not None and self._phase is not _Phase.STAMP_ONLY:
+            if job.first_usec is None:  # a held start: its state came before the job
+                job.first_usec = t
             try:
                 commands = list(job.controller.step(OdometryState.from_message(msg)))
             except Exception as exc:  # a controller bug: stop commanding, hand back, re-raise
