@@ -7,8 +7,13 @@ global AMSL (0, 5), relative to home (3, 6), above terrain (10, 11: against the 
 altitude above ground interpolated along the leg and the ground taken under the vehicle, as
 ArduPilot follows terrain), and local NED (1).
 
+A plane's waypoint is reached as ArduPlane's verify_nav_wp decides (`navigation.GoTo`,
+`navigation.turn_distance_m`): its param2 acceptance radius, else the turn distance onto the
+next leg, or past the finish line of the leg from where the last item ended (the waypoint
+before, or where a take-off climb or an xtrack loiter left off).
+
 Every item that completes is reported with MISSION_ITEM_REACHED — the last one included, or
-MAVSDK's progress stops at (N-1, N) (PEERS.md) — and every change of the current item with
+MAVSDK's progress stops at (N-1, N) (docs/peers.md) — and every change of the current item with
 MISSION_CURRENT. ArduPilot's item 0 is home and is skipped; PX4 missions start at item 0.
 """
 
@@ -19,6 +24,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from mission_io.mission import MissionItem
+from sitl.autopilot.modes import VehicleKind
 from sitl.autopilot.navigation import (
     GoTo,
     LoiterAt,
@@ -26,7 +32,10 @@ from sitl.autopilot.navigation import (
     Procedure,
     ReturnToLaunch,
     Vector3,
+    bearing_rad,
     horizontal_distance,
+    turn_distance_m,
+    wrap_pi,
 )
 from sitl.autopilot.vehicle import VehicleState
 from sitl.errors import MissionItemError
@@ -43,6 +52,7 @@ NAV_LOITER_TO_ALT = 31
 DO_JUMP = 177
 DO_CHANGE_SPEED = 178
 DO_SET_HOME = 179
+DO_SET_CAM_TRIGG_DIST = 206
 NAV_COMMANDS = frozenset({16, 17, 18, 19, 20, 21, 22, 31})
 TERRAIN_FRAMES = frozenset({10, 11})
 _MAX_ITEMS_PER_UPDATE = 64  # bounds a chain of DO items (and a DO_JUMP loop with no nav item)
@@ -60,9 +70,11 @@ class MissionContext(Protocol):
 
     def ground_down_m(self, north_m: float, east_m: float) -> float: ...
 
-    def takeoff_procedure(self, s: VehicleState, altitude_down_m: float) -> Procedure: ...
+    def takeoff_procedure(self, s: VehicleState, altitude_down_m: float,
+                          pitch_min_rad: float | None = None) -> Procedure: ...
 
-    def land_procedure(self, s: VehicleState, position_ned_m: Vector3) -> Procedure: ...
+    def land_procedure(self, s: VehicleState, position_ned_m: Vector3,
+                       origin_ned_m: Vector3 | None = None) -> Procedure: ...
 
     def rtl_procedure(self, s: VehicleState) -> Procedure: ...
 
@@ -71,11 +83,13 @@ class MissionContext(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class MissionEvent:
-    """kind: "reached" (seq), "current" (seq), "speed" (value m/s), "done", "landed"."""
+    """kind: "reached" (seq), "current" (seq), "speed" (value m/s), "camera" (value: the
+    trigger distance m, 0 stops; `trigger`: a photo at once), "done", "landed"."""
 
     kind: str
     seq: int = -1
     value: float = 0.0
+    trigger: bool = False
 
 
 @dataclass(slots=True)
@@ -151,10 +165,15 @@ class MissionRunner:
             if not proc.done:
                 return target, events
             seq = self.current_seq
-            command = self.items[seq].command
+            item = self.items[seq]
+            command = item.command
             if command == NAV_LAND or (command == NAV_RETURN_TO_LAUNCH
                                        and isinstance(proc, ReturnToLaunch) and proc.landing):
                 events.append(MissionEvent("landed", seq))
+            if command == NAV_TAKEOFF:
+                self._last_position = s.position_ned_m  # the next leg starts up here
+            elif isinstance(proc, LoiterAt) and math.isfinite(item.param4) and item.param4 > 0:
+                self._last_position = s.position_ned_m  # leave from the exit point (xtrack)
             self._advance(seq + 1, events, reached=seq)
         return None, events
 
@@ -194,6 +213,8 @@ class MissionRunner:
                 self.speed_m_s = None
         elif item.command == DO_SET_HOME and item.param1 == 1:
             self.ctx.set_home_here(s)
+        elif item.command == DO_SET_CAM_TRIGG_DIST:
+            events.append(MissionEvent("camera", seq, item.param1, item.param3 == 1))
         self._advance(seq + 1, events, reached=seq)
 
     def _start_nav(self, item: MissionItem, s: VehicleState) -> Procedure:
@@ -201,6 +222,8 @@ class MissionRunner:
         d = ctx.defaults
         speed = self.speed_m_s if self.speed_m_s is not None else d.cruise_speed_m_s
         here = s.position_ned_m
+        # the leg starts where the last item ended: its waypoint, the point where a take-off
+        # or a loiter left off (ArduPlane set_next_WP / verify_takeoff / isHeadingLinedUp)
         origin = self._last_position if self._last_position is not None else here
         command = item.command
         if command == NAV_RETURN_TO_LAUNCH:
@@ -208,13 +231,18 @@ class MissionRunner:
             return ctx.rtl_procedure(s)
         if command == NAV_TAKEOFF:
             position = ctx.item_position(item, s)
-            self._last_position = (here[0], here[1], position[2])
-            return ctx.takeoff_procedure(s, position[2])
+            self._last_position = None  # set where the climb ends
+            # param1: the minimum pitch (plane; common.xml MAV_CMD_NAV_TAKEOFF)
+            pitch = math.radians(item.param1) if math.isfinite(item.param1) and \
+                item.param1 > 0 else None
+            return ctx.takeoff_procedure(s, position[2], pitch)
         position = ctx.item_position(item, s)
         if command == NAV_LAND:
             self._landing = True
+            # the final approach starts at the last item's position (AP_Landing: prev_WP_loc)
+            approach = self._last_position
             self._last_position = None
-            return ctx.land_procedure(s, position)
+            return ctx.land_procedure(s, position, approach)
         self._last_position = position
         if item.frame in TERRAIN_FRAMES:
             agl_origin = self._last_agl_m if self._last_agl_m is not None else item.z
@@ -223,21 +251,47 @@ class MissionRunner:
             self._last_agl_m = item.z
         else:
             self._last_agl_m = None
+        following = self.next_nav_position(item.seq, s)
         if command == NAV_WAYPOINT:
-            return GoTo(position, origin, speed, d, acceptance_radius_m=item.param2,
+            return GoTo(position, origin, speed, d,
+                        acceptance_radius_m=self._acceptance(item, origin, position, following),
                         hold_s=item.param1 if math.isfinite(item.param1) else 0.0)
-        radius = item.param3 if command != NAV_LOITER_TO_ALT else item.param2
-        radius = abs(radius) if math.isfinite(radius) and radius != 0 else d.loiter_radius_m
-        clockwise = not (math.isfinite(item.param3) and item.param3 < 0)
-        if command == NAV_LOITER_TURNS:
-            return LoiterAt(position, radius, clockwise, d, turns=max(item.param1, 0.0),
-                            origin_ned_m=origin)
-        if command == NAV_LOITER_TIME:
-            return LoiterAt(position, radius, clockwise, d, time_s=max(item.param1, 0.0),
-                            origin_ned_m=origin)
-        if command == NAV_LOITER_TO_ALT:
-            return LoiterAt(position, radius, clockwise, d, time_s=0.0, origin_ned_m=origin)
-        return LoiterAt(position, radius, clockwise, d, origin_ned_m=origin)  # LOITER_UNLIM
+        # MAV_CMD_NAV_LOITER_*: param3 the radius, negative counter-clockwise; LOITER_TO_ALT:
+        # param2 (common.xml; AP_Mission reads them so)
+        signed = item.param3 if command != NAV_LOITER_TO_ALT else item.param2
+        radius = abs(signed) if math.isfinite(signed) and signed != 0 else d.loiter_radius_m
+        clockwise = not (math.isfinite(signed) and signed < 0)
+        turns = max(item.param1, 0.0) if command == NAV_LOITER_TURNS else None
+        time_s = max(item.param1, 0.0) if command == NAV_LOITER_TIME else None
+        return LoiterAt(position, radius, clockwise, d, turns=turns, time_s=time_s,
+                        origin_ned_m=origin, to_altitude=command == NAV_LOITER_TO_ALT,
+                        exit_toward_ned_m=following)  # LOITER_UNLIM: neither, for ever
+
+    def _acceptance(self, item: MissionItem, origin: Vector3, position: Vector3,
+                    following: Vector3 | None) -> float | None:
+        """A waypoint's acceptance radius: param2 when given; a plane's turn distance for the
+        turn onto the next leg (90 degrees when there is no next position); the vehicle's
+        default otherwise."""
+        if math.isfinite(item.param2) and item.param2 > 0:
+            return item.param2
+        d = self.ctx.defaults
+        if d.kind is not VehicleKind.PLANE:
+            return None
+        turn = math.pi / 2
+        if following is not None and horizontal_distance(origin, position) > 1.0 and \
+                horizontal_distance(position, following) > 1.0:
+            turn = wrap_pi(bearing_rad(position, following) - bearing_rad(origin, position))
+        return turn_distance_m(d.acceptance_radius_m, d.l1_distance_m, turn)
+
+    def next_nav_position(self, seq: int, s: VehicleState) -> Vector3 | None:
+        """Where the next positional navigation item after `seq` is (DO items skipped, not
+        followed through a DO_JUMP; AP_Mission::get_next_nav_cmd), None if it has none."""
+        for item in self.items[seq + 1:]:
+            if item.command in NAV_COMMANDS:
+                if item.command == NAV_RETURN_TO_LAUNCH:
+                    return None
+                return self.ctx.item_position(item, s)
+        return None
 
     def _follow_terrain(self, proc: Procedure, s: VehicleState) -> None:
         leg = self._terrain_leg

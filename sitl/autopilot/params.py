@@ -3,7 +3,7 @@
 Names, units and defaults are the autopilots' own where they exist (ArduPilot parameter docs,
 PX4 parameter reference), so a ground station's or MAVSDK's PARAM_SET does what it does on the
 real autopilot: MAVSDK's `set_takeoff_altitude` on PX4 is PARAM_SET MIS_TAKEOFF_ALT and waits for
-the PARAM_VALUE echo (PEERS.md). `SIM_*` are the SITL's own (after ArduPilot SITL's names).
+the PARAM_VALUE echo (docs/peers.md). `SIM_*` are the SITL's own (after ArduPilot SITL's names).
 
 Value encoding on the wire (PARAM_VALUE.param_value is a float): ArduPilot casts integers to
 float (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST); PX4 copies the integer's bytes into the
@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_io.protocol.common import Message
 from sitl.autopilot.modes import Flavour, VehicleKind
+from sitl.errors import RequestError, SettingsError
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
@@ -45,12 +46,18 @@ class ParamSpec:
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.name) <= 16:
-            raise ValueError(f"parameter name {self.name!r} must be 1-16 characters")
+            raise SettingsError(f"parameter name {self.name!r} must be 1-16 characters")
         if self.type != REAL32 and self.type not in _INT_RANGES:
-            raise ValueError(f"{self.name}: unsupported MAV_PARAM_TYPE {self.type}")
+            raise SettingsError(f"{self.name}: unsupported MAV_PARAM_TYPE {self.type}")
 
 
 P = ParamSpec
+
+# The SITL's plant variation, both flavours (sitl.plants.variation; applied at once, in flight too)
+_SIM_VARIATION = (
+    P("SIM_MASS_SCALE", 1.0),  # the plant's mass and inertia x this
+    P("SIM_AERO_SCALE", 1.0),  # its aerodynamics (copter: drag; rover: tyre stiffness) x this
+)
 
 # --- ArduPilot -------------------------------------------------------------------------------
 _AP_COMMON = (
@@ -75,9 +82,10 @@ _AP_COMMON = (
     P("GUID_TIMEOUT", 3.0),  # s a GUIDED velocity/attitude/actuator setpoint stays valid
     P("SIM_BATT_CAP_AH", 5.0),  # the simulated battery's real capacity
     P("SIM_SPEEDUP", 1.0),  # the clock's speed-up, read and set at run time (not in lockstep)
+    *_SIM_VARIATION,
 )
 _AP_PLANE = (
-    P("AIRSPEED_CRUISE", 12.0),  # m/s (MH900 cruise, PAPER.md)
+    P("AIRSPEED_CRUISE", 12.0),  # m/s (MH900 cruise, docs/paper.md)
     P("AIRSPEED_MIN", 10.0),
     P("AIRSPEED_MAX", 18.0),
     P("TRIM_THROTTLE", 69, INT8),  # % (the plant's 12 m/s trim)
@@ -86,11 +94,13 @@ _AP_PLANE = (
     P("RTL_RADIUS", 0.0),  # 0 = WP_LOITER_RAD
     P("ALT_HOLD_RTL", 5000, INT32),  # cm above home; -1 = current
     P("TKOFF_ALT", 30.0),  # m above home
+    P("TKOFF_LVL_PITCH", 15.0),  # deg, the least pitch of the climb-out (NAV_TAKEOFF param1)
     P("LIM_ROLL_CD", 4500, INT16),
     P("NAVL1_PERIOD", 17.0),
     P("FS_LONG_ACTN", 1, INT8),  # RC loss: 1 RTL
     P("FS_LONG_TIMEOUT", 5.0),
-    P("LAND_FLARE_ALT", 3.0),
+    P("LAND_FLARE_ALT", 3.0),  # m above the land point: the flare starts (or, earlier,
+    P("LAND_FLARE_SEC", 2.0),  # this long before touching down at the approach's sink rate)
 )
 # RC input calibration (ArduPilot's RCn_* and RCMAP_*), as a transmitter calibrated to
 # 1000-2000 us would leave them; RC_CHANNELS_OVERRIDE is read through them
@@ -165,6 +175,7 @@ _PX4_COMMON = (
     P("GF_MAX_HOR_DIST", 0.0),  # m from home; 0 = off
     P("GF_MAX_VER_DIST", 0.0),
     P("SIM_BATT_CAP_AH", 5.0),
+    *_SIM_VARIATION,
 )
 _PX4_PLANE = (
     P("FW_AIRSPD_TRIM", 12.0),
@@ -172,6 +183,7 @@ _PX4_PLANE = (
     P("FW_AIRSPD_MAX", 18.0),
     P("FW_R_LIM", 45.0),
     P("FW_THR_TRIM", 0.69),
+    P("FW_TKO_PITCH_MIN", 10.0),  # deg, the least pitch of the climb-out
 )
 _PX4_COPTER = (
     P("MPC_XY_CRUISE", 5.0),
@@ -210,7 +222,7 @@ def param_specs(flavour: Flavour, vehicle: VehicleKind) -> tuple[ParamSpec, ...]
                   for s in _TABLES[(flavour, vehicle)])
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
-        raise ValueError("duplicate parameter names")
+        raise SettingsError("duplicate parameter names")
     return specs
 
 
@@ -263,7 +275,7 @@ class ParamStore:
         ValueError if not finite or refused by the parameter's guard (the value is unchanged)."""
         spec = self._specs[name]
         if not math.isfinite(value):
-            raise ValueError(f"{name}: {value} is not a number")
+            raise SettingsError(f"{name}: {value} is not a number")
         stored = _coerce(value, spec.type)
         guard = self._guards.get(name)
         if guard is not None:
@@ -378,7 +390,7 @@ def pack_params(store: ParamStore, *, start: int = 0, count: int = 0,
     transfers in blocks of `block_size` bytes (MAVLink FTP's 239 by default)."""
     total = len(store)
     if not 0 <= start < total or count < 0 or block_size < 8:
-        raise ValueError(f"bad param.pck request: start {start}, count {count} of {total}")
+        raise RequestError(f"bad param.pck request: start {start}, count {count} of {total}")
     names = [store.name_at(i) for i in range(start, total if count == 0
                                              else min(total, start + count))]
     out = bytearray(struct.pack("<HHH", PARAM_PCK_MAGIC_WITH_DEFAULTS if with_defaults
@@ -388,7 +400,7 @@ def pack_params(store: ParamStore, *, start: int = 0, count: int = 0,
         assert name is not None
         spec = store.spec(name)
         if spec.type not in _AP_TYPES:
-            raise ValueError(f"{name}: MAV_PARAM_TYPE {spec.type} has no AP_Param type")
+            raise RequestError(f"{name}: MAV_PARAM_TYPE {spec.type} has no AP_Param type")
         ap_type, fmt = _AP_TYPES[spec.type]
         value = store.get(name)
         default = _coerce(spec.default, spec.type)
@@ -423,10 +435,10 @@ def param_pck_reader(store: ParamStore) -> Callable[[str], bytes]:
         for part in filter(None, query.split("&")):
             key, sep, text = part.partition("=")
             if key not in options or not sep or not text.isdigit():
-                raise ValueError(f"param.pck: bad query {query!r}")
+                raise RequestError(f"param.pck: bad query {query!r}")
             options[key] = int(text)
         if options["withdefaults"] > 1:
-            raise ValueError(f"param.pck: bad query {query!r}")
+            raise RequestError(f"param.pck: bad query {query!r}")
         return pack_params(store, start=options["start"], count=options["count"],
                            with_defaults=options["withdefaults"] == 1)
 

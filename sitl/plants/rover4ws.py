@@ -36,7 +36,7 @@ Ackermann linkage on each axle (Jazar, "Vehicle Dynamics: Theory and Application
 ch. 7, kinematic steering condition cot d_o - cot d_i = w / l, and its four-wheel-steering form
 with l the distance of the axle from the ICR's longitudinal position). The linkage is taken as
 ideal for the current ICR, i.e. the left and right wheel axes of both axles pass through the ICR
-set by the two virtual angles (the geometry the paper's Eq. 27-29 assume; PAPER.md: "all wheel
+set by the two virtual angles (the geometry the paper's Eq. 27-29 assume; docs/paper.md: "all wheel
 axes through one ICR"). For a wheel at lateral position y_j (+w/2 right, -w/2 left)::
 
     tan d_ij = tan d_i / (1 - y_j (tan dF - tan dR) / L)
@@ -152,6 +152,9 @@ class WheelSlip(NamedTuple):
     ratio: longitudinal slip ratio (omega R - u) / max(|u|, |omega R|, v_eps): > 0 when the
     wheel spins faster than it travels (driving), < 0 when it skids (braking), -1 locked.
     angle_rad: lateral slip angle atan2(v_lat, |u|), > 0 when the wheel slides to its right.
+    (u, v_lat: the wheel centre's velocity along and across the wheel; v_eps the model's
+    `slip_low_speed_m_s`.) The simulated autopilot publishes both, per wheel, as
+    NAMED_VALUE_FLOAT SLIP_FL..SLIP_RR and SLIPA_FL..SLIPA_RR at 10 Hz.
     """
 
     ratio: Quad
@@ -166,8 +169,8 @@ class WheelSlip(NamedTuple):
 
 @dataclass(frozen=True)
 class Rover4wsParams:
-    """The DiSAFA 4WS UGV. Paper (§1, PAPER.md): 1.5 m long, 1.0 m wide, front axle 0.75 m ahead
-    of the CoG, +-23 deg steering, ~2 rad/s steering rate, ~8 rad/s wheel speed, one motor per
+    """The DiSAFA 4WS UGV. Paper (§1, docs/paper.md): 1.5 m long, 1.0 m wide, front axle 0.75 m
+    ahead of the CoG, +-23 deg steering, ~2 rad/s steering rate, ~8 rad/s wheel speed, one motor per
     wheel. The rest is not in the paper and is chosen here (marked "assumed").
     """
 
