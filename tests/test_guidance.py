@@ -216,6 +216,50 @@ def test_a_missed_acceptance_circle_still_ends_the_leg() -> None:
     assert (ref.phase, ref.target) == (Phase.TURN, 2)
 
 
+FLY_BY = GuidanceSettings(fly_by_radius_m=15.0, turn_lookahead_m=50.0)
+
+
+def test_a_fly_by_leg_ends_where_its_turn_meets_the_next_leg() -> None:
+    # a 90 deg corner: R tan(45 deg) = 15 m before it; straight on through a collinear
+    # waypoint: at its square line (tan 0 = 0)
+    corner = [Waypoint(0, 0, 0), Waypoint(100, 0, 0), Waypoint(100, 100, 0)]
+    guidance = WaypointGuidance(corner, FLY_BY)
+    guidance.start_at(1)
+    assert guidance.update(84.9, 0.0, 0.0, 0.02).target == 1
+    assert guidance.update(85.1, 0.0, 0.0, 0.02).target == 2
+    straight = WaypointGuidance([Waypoint(0, 0, 0), Waypoint(100, 0, 0), Waypoint(200, 0, 0)],
+                                FLY_BY)
+    straight.start_at(1)
+    assert straight.update(99.9, 0.0, 0.0, 0.02).target == 1
+    assert straight.update(100.1, 0.0, 0.0, 0.02).target == 2
+    # a reversal is capped at 120 deg: R tan(60 deg) = 26 m
+    back = WaypointGuidance([Waypoint(0, 0, 0), Waypoint(100, 0, 0), Waypoint(0, 10, 0)],
+                            FLY_BY)
+    back.start_at(1)
+    lead = 15.0 * math.tan(math.radians(60.0))
+    assert back.update(100.0 - lead - 0.1, 0.0, 0.0, 0.02).target == 1
+    assert back.update(100.0 - lead + 0.1, 0.0, 0.0, 0.02).target == 2
+
+
+def test_a_fly_by_turn_aims_at_the_line_ahead_then_goes_straight() -> None:
+    # 20 m left of a leg due north, flying north: the turn aims 50 m ahead on the line
+    guidance = WaypointGuidance([Waypoint(0, 0, 0), Waypoint(500, 0, 0)], FLY_BY)
+    guidance.start_at(1)
+    ref = guidance.update(100.0, -20.0, 0.0, 0.02)
+    assert ref.phase is Phase.TURN
+    assert ref.target_yaw_rad == pytest.approx(math.atan2(20.0, 50.0))
+    # on the line (within the CTE bound) and on its heading: straight
+    ref = guidance.update(200.0, -1.0, 0.0, 0.02)
+    assert ref.phase is Phase.STRAIGHT and ref.target_yaw_rad == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("kwargs", [{"fly_by_radius_m": -1.0}, {"turn_lookahead_m": 0.0},
+                                    {"fly_by_radius_m": math.nan}])
+def test_fly_by_settings_are_validated(kwargs: dict[str, float]) -> None:
+    with pytest.raises(GuidanceError):
+        GuidanceSettings(**kwargs)
+
+
 def _item(seq: int, command: int, frame: int = 3, lat: float = 0.0, lon: float = 0.0,
           alt: float = 0.0) -> MissionItem:
     return MissionItem(seq, frame, command, x=lat, y=lon, z=alt)

@@ -59,6 +59,12 @@ class GuidanceSettings:
     min_cte_bound_m: float = 1.0  # ... and the least it shrinks to near the leg's end
     lookahead_m: float = 40.0  # how far ahead on the leg the correction aims (Eq. 4-5)
     crab_time_constant_s: float = 2.0  # low-pass of the measured crab angle
+    # fly-by turns (0: off, the paper's rules): a leg ends `fly_by_radius_m` x tan(dchi / 2)
+    # before its end waypoint (dchi: the heading change onto the next leg, at most 120 deg),
+    # where a turn of that radius would meet the next leg, and the turn then aims at the
+    # line `turn_lookahead_m` ahead instead of flying parallel to it (see `_heading_target`)
+    fly_by_radius_m: float = 0.0
+    turn_lookahead_m: float = 50.0
 
     def __post_init__(self) -> None:
         for name in ("speed_m_s", "acceptance_radius_m", "cte_bound_m", "min_cte_bound_m",
@@ -66,6 +72,10 @@ class GuidanceSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise GuidanceError(f"{name} must be > 0, got {value}")
+        if not (math.isfinite(self.fly_by_radius_m) and self.fly_by_radius_m >= 0):
+            raise GuidanceError(f"fly_by_radius_m must be >= 0, got {self.fly_by_radius_m}")
+        if not (math.isfinite(self.turn_lookahead_m) and self.turn_lookahead_m > 0):
+            raise GuidanceError(f"turn_lookahead_m must be > 0, got {self.turn_lookahead_m}")
         if not 0 < self.max_bank_rad < math.pi / 2:
             raise GuidanceError(f"max_bank_rad must be in (0, pi/2), got {self.max_bank_rad}")
         if not 0 < self.heading_tolerance_rad < math.pi:
@@ -183,8 +193,28 @@ class WaypointGuidance:
             return self.waypoints[self.target - 1], self.waypoints[self.target]
         return None
 
+    def _fly_by_lead_m(self, start: Waypoint, end: Waypoint) -> float:
+        """How far before `end` the leg start -> end hands over to the next (fly-by)."""
+        radius = self.settings.fly_by_radius_m
+        if radius == 0.0 or self.target + 1 >= len(self.waypoints):
+            return 0.0
+        after = self.waypoints[self.target + 1]
+        change = abs(wrap_pi(bearing_rad((end.north_m, end.east_m), (after.north_m, after.east_m))
+                             - bearing_rad((start.north_m, start.east_m),
+                                           (end.north_m, end.east_m))))
+        return radius * math.tan(min(change, math.radians(120.0)) / 2.0)
+
     def _reached(self, north_m: float, east_m: float) -> bool:
         end = self.waypoints[self.target]
+        leg = self._leg()
+        if leg is not None and self.settings.fly_by_radius_m > 0.0:
+            start = leg[0]
+            dn, de = end.north_m - start.north_m, end.east_m - start.east_m
+            length = math.hypot(dn, de)
+            if length == 0.0:
+                return True
+            along = ((north_m - start.north_m) * dn + (east_m - start.east_m) * de) / length
+            return length - along <= self._fly_by_lead_m(start, end)
         if math.hypot(north_m - end.north_m, east_m - end.east_m) <= \
                 self.settings.acceptance_radius_m:
             return True
@@ -215,6 +245,21 @@ class WaypointGuidance:
         start = leg[0]
         leg_yaw = bearing_rad((start.north_m, start.east_m), (end.north_m, end.east_m))
         cte = cross_track_m(start, end, north_m, east_m)
+        if self.phase is Phase.TURN and self.settings.fly_by_radius_m > 0.0:
+            # fly-by: the turn aims at the line ahead (pure pursuit), so that it ends on the
+            # line, not beside it; it ends on the line's heading within the CTE bound
+            along = ((north_m - start.north_m) * math.cos(leg_yaw)
+                     + (east_m - start.east_m) * math.sin(leg_yaw))
+            ahead = max(along, 0.0) + self.settings.turn_lookahead_m
+            aim = (start.north_m + ahead * math.cos(leg_yaw),
+                   start.east_m + ahead * math.sin(leg_yaw))
+            course = bearing_rad(here, aim)
+            if (abs(wrap_pi(yaw_rad - course - self._crab_rad))
+                    < self.settings.heading_tolerance_rad
+                    and abs(cte) <= self.settings.cte_bound_m):
+                self.phase = Phase.STRAIGHT
+            else:
+                return course, cte
         if self.phase is Phase.TURN:
             # the turn ends on the heading the leg needs, crab included
             if abs(wrap_pi(yaw_rad - leg_yaw - self._crab_rad)) < \

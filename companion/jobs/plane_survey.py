@@ -1,18 +1,19 @@
 """The plane's job: a terrain-following survey flown by the companion's tube MPC.
 
     upload (or download) -> arm -> AUTO: the autopilot takes off and climbs
-    -> at the first survey waypoint the companion takes over: guidance -> TRMPC (or plain
+    -> on the first lane's run-in the companion takes over: guidance -> TRMPC (or plain
        MPC) at the ODOMETRY rate, over PX4 OFFBOARD + SET_ACTUATOR_CONTROL_TARGET or ArduPlane
        MANUAL + RC_CHANNELS_OVERRIDE
     -> past the last NAV_WAYPOINT before DO_LAND_START: set current = DO_LAND_START, AUTO:
        the autopilot lands -> done once landed and disarmed.
 
-Take-over: the moment the autopilot's mission reaches the route's first waypoint
-(MISSION_CURRENT shows its seq): the take-off and the climb are the autopilot's, the survey
-the companion's, the landing the autopilot's again. Everything the companion sends to change
-who flies goes out while the runner holds a state (`OffboardRunner.reserve_hold`, set
-from the receive callback), so on a lockstep SITL the take-over and the hand-back happen at
-the same simulated instant in every run.
+Take-over: once the autopilot's mission is on the first lane's run-in (MISSION_CURRENT shows
+the route's second waypoint), the aircraft aligned with it, and the controller's QPs are
+feasible from its state (or a few seconds later, `SurveyJobSettings`): the take-off and the
+climb are the autopilot's, the survey the companion's, the landing the autopilot's again.
+Everything the companion sends to change who flies goes out while the runner holds a state
+(`OffboardRunner.reserve_hold`, set from the receive callback), so on a lockstep SITL the
+take-over and the hand-back happen at the same simulated instant in every run.
 
 Aborted, with the reason, when the vehicle disarms before landing, reports a crash, someone
 else changes the mode (the pilot wins: the runner stops commanding at once), the link goes
@@ -46,6 +47,7 @@ from companion.guidance.route import Lane, RoutePoint, route_from_mission, surve
 from companion.jobs.survey_control import (
     ActuatorEncoder,
     ArduPlaneRcEncoder,
+    CameraStretch,
     HeadingShaping,
     Px4ActuatorEncoder,
     StepRecord,
@@ -83,8 +85,23 @@ class SurveyJobSettings:
     """- `tube`: the TRMPC (True) or the plain MPC baseline.
     - `guidance`, `wind`: their settings; the guidance's speed is the survey's V_ref. The
       CTE rule aims 80 m ahead on the leg (the guidance's default is 40 m): the shaped
-      turn's roll-in takes ~4-5 s, some 50-60 m at 12 m/s, and with 40 m the lateral loop
-      overshot a lane by up to ±40 m in S-curves (measured on the SITL).
+      turn's roll-in takes ~3-4 s, some 40-50 m at 12 m/s, and with 40 m the lateral loop
+      overshot a lane by up to ±40 m in S-curves (measured on the SITL). Fly-by turns
+      (`GuidanceSettings.fly_by_radius_m`) with a converging turn: the survey's lanes are
+      40 m apart at 150 m, less than the turn's diameter, and the paper's rules (turn at
+      the acceptance circle, then parallel to the leg) left lane 2 of Parcel F flown 26 m
+      RMS off its line; with these, 1.5 m (PX4 SITL, no wind).
+    - `takeover_route_index`: the route waypoint the autopilot's mission must be heading
+      for before the companion takes over (1: on the first lane's run-in), and there
+      `takeover_cross_track_m` / `takeover_course_error_rad`: how well aligned with the
+      run-in the aircraft must be (no gate once the autopilot is past the run-in); then
+      the take-over waits up to `takeover_feasible_wait_s` for a state from which the QPs
+      are feasible, and takes over anyway after that: in the paper's 1 m/s turbulence the
+      autopilot's airspeed wanders 1-3 m/s off the survey's (the slow part of the gusts),
+      outside the tightened sets for tens of seconds (measured: no feasible state until the
+      second lane). The controller's first steps are then its robust tube feedback
+      K (x - x_ref) alone, clipped to the input bounds (`LinearMpc.step`, counted as
+      fallbacks), until the state enters the feasible set.
     - `airspeed_rate_hz`: VFR_HUD's rate (the wind estimator's airspeed; fused when new).
     - `shaping`: the heading reference's turn (bank, roll-in), `HeadingShaping`.
     - `max_duration_s`: vehicle time from the start to the landing.
@@ -93,9 +110,15 @@ class SurveyJobSettings:
 
     tube: bool = True
     guidance: GuidanceSettings = field(default_factory=lambda: GuidanceSettings(
-        lookahead_m=80.0, crab_time_constant_s=6.0))
-    wind: WindEstimatorSettings = field(default_factory=WindEstimatorSettings)
-    shaping: HeadingShaping = field(default_factory=HeadingShaping)
+        lookahead_m=80.0, crab_time_constant_s=6.0, max_bank_rad=math.radians(28.0),
+        fly_by_radius_m=15.0, turn_lookahead_m=50.0))
+    wind: WindEstimatorSettings = field(default_factory=lambda: WindEstimatorSettings())
+    shaping: HeadingShaping = field(default_factory=lambda: HeadingShaping(
+        max_bank_rad=math.radians(28.0), turn_acceleration_rad_s2=0.1))
+    takeover_route_index: int = 1
+    takeover_cross_track_m: float = 5.0
+    takeover_course_error_rad: float = math.radians(15.0)
+    takeover_feasible_wait_s: float = 3.0
     airspeed_rate_hz: float = 10.0
     max_duration_s: float = 3600.0
     parameter_timeout_s: float = 2.0
@@ -103,6 +126,9 @@ class SurveyJobSettings:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.max_duration_s) and self.max_duration_s > 0):
             raise SurveyJobError(f"max_duration_s must be > 0, got {self.max_duration_s!r}")
+        if self.takeover_route_index < 0:
+            raise SurveyJobError("takeover_route_index must be >= 0, got "
+                                 f"{self.takeover_route_index}")
 
 
 @dataclass(frozen=True)
@@ -142,6 +168,7 @@ class SurveyReport:
     controller_model: FlyingWingController | None = None
     home: GeoPoint | None = None
     home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    camera_commands: list[tuple[float, float]] = field(default_factory=list)  # (time, m)
 
 
 def check_survey_mission(mission: Mission) -> None:
@@ -233,13 +260,19 @@ class _Watch:
 
     def __init__(self, vehicle: Vehicle, runner: OffboardRunner, survey: SurveyController,
                  route_wire_seqs: tuple[int, ...], last_wire_seq: int, auto_mode: int,
-                 max_duration_s: float) -> None:
+                 max_duration_s: float, takeover_route_index: int = 0,
+                 alignment: tuple[float, float] | None = None,
+                 feasible_wait_s: float = 0.0) -> None:
         loop = asyncio.get_running_loop()
         self.vehicle = vehicle
         self.runner = runner
         self.survey = survey
         self.route_wire_seqs = route_wire_seqs
-        self.first_wire_seq = route_wire_seqs[0]
+        self.first_wire_seq = route_wire_seqs[min(takeover_route_index,
+                                                  len(route_wire_seqs) - 1)]
+        self.alignment = alignment
+        self.feasible_wait_us = feasible_wait_s * 1e6
+        self.eligible_usec: int | None = None  # when on the run-in, aligned
         self.last_wire_seq = last_wire_seq
         self.auto_mode = auto_mode
         self.max_duration_us = max_duration_s * 1e6
@@ -297,8 +330,15 @@ class _Watch:
                         "waypoint before the state entered the controller's feasible set")
             return
         target = next(i for i, seq in enumerate(self.route_wire_seqs) if seq >= self.current)
-        if not self.survey.can_take_over(state, target):
-            return  # not yet: e.g. still in the take-off's climb
+        # aligned on the run-in, unless the autopilot is already past it
+        if (self.alignment is not None and self.current == self.first_wire_seq
+                and not self.survey.aligned(state, target, self.alignment)):
+            return  # not yet: the autopilot is still turning onto the run-in
+        if self.eligible_usec is None:
+            self.eligible_usec = t
+        if (not self.survey.can_take_over(state, target)
+                and t - self.eligible_usec < self.feasible_wait_us):
+            return  # not yet: e.g. still in the take-off's climb, or a gust
         # hold the next state: the take-over's mode change goes out before it is answered
         self.runner.reserve_hold()
         self.survey.start_at(target)
@@ -389,7 +429,9 @@ async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission 
                                                            settings.guidance),
                               FlyingWingStateBuilder(home.alt_amsl_m, home_ned),
                               WindEstimator(settings.wind), encoder, airspeed, on_step,
-                              settings.shaping)
+                              settings.shaping,
+                              [CameraStretch(lane.first, lane.last, lane.trigger_distance_m)
+                               for lane in plan.lanes])
     report = SurveyReport(JobOutcome.ABORTED, "", plan, flavour.value, path.name,
                           "trmpc" if settings.tube else "mpc", records=survey.records,
                           controller_model=controller,
@@ -403,7 +445,10 @@ async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission 
     land_wire = vehicle.wire_seq(plan.mission, plan.land_start_seq)
     last_wire = vehicle.wire_seq(plan.mission, len(plan.mission.items) - 1)
     watch = _Watch(vehicle, runner, survey, tuple(wire_of[p.seq] for p in plan.route),
-                   last_wire, vehicle.modes.number(auto), settings.max_duration_s)
+                   last_wire, vehicle.modes.number(auto), settings.max_duration_s,
+                   settings.takeover_route_index,
+                   (settings.takeover_cross_track_m, settings.takeover_course_error_rad),
+                   settings.takeover_feasible_wait_s)
     types = ["MISSION_ITEM_REACHED", "MISSION_CURRENT", "HEARTBEAT", "STATUSTEXT",
              STATE_MESSAGE]
     with contextlib.ExitStack() as stack:
@@ -451,6 +496,7 @@ async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission 
                          "sideslip": survey.wind.fused_sideslip,
                          "rejected": survey.wind.rejected}
     report.reached = list(watch.reached)
+    report.camera_commands = list(survey.camera_commands)
     return report
 
 

@@ -18,7 +18,9 @@ Per state (the offboard runner calls `step` in the link's receive callback, `Con
    is counted;
 5. the command as the flavour takes it (`ActuatorEncoder`): PX4 SET_ACTUATOR_CONTROL_TARGET
    group 0 (`mission_io.flying_wing`), or ArduPlane RC_CHANNELS_OVERRIDE pulses through its
-   MANUAL chain (`mission_io.ardupilot_rc`).
+   MANUAL chain (`mission_io.ardupilot_rc`);
+6. the camera: MAV_CMD_DO_SET_CAM_TRIGG_DIST on (with the lane's trigger distance) as
+   guidance passes a lane's camera-on waypoint, off as it passes its camera-off waypoint.
 
 Every step is recorded (`StepRecord`) for metrics.json, telemetry.csv and the plots.
 `done` once guidance has passed the route's last waypoint (the one before DO_LAND_START).
@@ -45,6 +47,7 @@ from companion.control import (
 from companion.estimation.state import FlyingWingState, FlyingWingStateBuilder
 from companion.estimation.wind import WindEstimator
 from companion.guidance import Phase, WaypointGuidance
+from companion.guidance.waypoints import cross_track_m
 from companion.services.offboard import OdometryState
 from mission_io.ardupilot_rc import PWM_IGNORE, ArduPlaneRcMapping
 from mission_io.flying_wing import ELEVON_FULL_SCALE_RAD, FlyingWingCommand
@@ -156,6 +159,16 @@ class HeadingShaper:
 
 
 @dataclass(frozen=True, slots=True)
+class CameraStretch:
+    """A lane's camera stretch on the route: on from route waypoint `first`, off at `last`,
+    a photo every `distance_m` of ground."""
+
+    first: int
+    last: int
+    distance_m: float
+
+
+@dataclass(frozen=True, slots=True)
 class StepRecord:
     """One controlled state: what was seen, asked for and sent."""
 
@@ -191,8 +204,13 @@ class SurveyController:
                  state_builder: FlyingWingStateBuilder, wind: WindEstimator,
                  encoder: ActuatorEncoder, airspeed: Callable[[], float | None],
                  on_step: Callable[[StepRecord], None] | None = None,
-                 shaping: HeadingShaping | None = None) -> None:
+                 shaping: HeadingShaping | None = None,
+                 camera: Sequence[CameraStretch] = ()) -> None:
         self.controller = controller
+        self.camera = tuple(camera)
+        self.camera_commands: list[tuple[float, float]] = []  # (time_s, distance_m) sent
+        self._camera_on: CameraStretch | None = None
+        self._last_target: int | None = None
         self.guidance = guidance
         self.shaper = HeadingShaper(shaping or HeadingShaping(), guidance.settings.speed_m_s)
         self.state_builder = state_builder
@@ -217,6 +235,21 @@ class SurveyController:
         st = self._state(state)
         self.wind.update(self._dt(st.time_s), st.velocity_ned_m_s, st.body_y_ned,
                          self.airspeed())
+
+    def aligned(self, state: OdometryState, target: int,
+                alignment: tuple[float, float]) -> bool:
+        """Whether the aircraft is on the leg into route waypoint `target`: within
+        `alignment` (metres, radians) of its line and of its direction (ground course). The
+        autopilot's turn onto the first lane's run-in is then over: taken over mid-turn, the
+        companion's slower roll-in overshot the short run-in by 16 m (measured on the SITL)."""
+        if target == 0:
+            return True
+        x = self._state(state).x
+        start, end = self.guidance.waypoints[target - 1], self.guidance.waypoints[target]
+        leg_yaw = math.atan2(end.east_m - start.east_m, end.north_m - start.north_m)
+        off = cross_track_m(start, end, float(x[0]), float(x[1]))
+        course = self._state(state).course_rad
+        return abs(off) <= alignment[0] and not abs(wrap_angle(course - leg_yaw)) > alignment[1]
 
     def can_take_over(self, state: OdometryState, target: int) -> bool:
         """Whether the controller's QPs are feasible from `state` for the first reference
@@ -294,7 +327,38 @@ class SurveyController:
         self.records.append(record)
         if self.on_step is not None:
             self.on_step(record)
-        return messages
+        camera = self._camera(st.time_s, ref.target, ref.phase)
+        return messages if camera is None else [*messages, camera]
+
+    def _camera(self, time_s: float, target: int, phase: Phase) -> Message | None:
+        """The camera command due this step, if any: on (a photo at once, then every
+        `distance_m` of ground) when guidance passes a stretch's first waypoint, off when it
+        passes its last, as the mission's DO_SET_CAM_TRIGG_DIST items would have done had
+        the autopilot flown them (the companion flies past them: the autopilot's mission is
+        not executing those items meanwhile)."""
+        previous, self._last_target = self._last_target, target
+        if phase is Phase.DONE:
+            target = len(self.guidance.waypoints)  # past the last waypoint
+        if previous is not None and target == previous:
+            return None
+        on = self._camera_on
+        if on is not None and target > on.last:
+            self._camera_on = None
+            return self._camera_command(time_s, 0.0, False)
+        if on is None:
+            for stretch in self.camera:
+                # passing its first waypoint now (or taken over within the stretch)
+                if stretch.first < target <= stretch.last:
+                    self._camera_on = stretch
+                    return self._camera_command(time_s, stretch.distance_m,
+                                                previous is not None or target == stretch.first + 1)
+        return None
+
+    def _camera_command(self, time_s: float, distance_m: float, now: bool) -> Message:
+        self.camera_commands.append((time_s, distance_m))
+        return mavlink.MAVLink_command_long_message(
+            0, 0, mavlink.MAV_CMD_DO_SET_CAM_TRIGG_DIST, 0, distance_m, 0, 1.0 if now else 0.0,
+            0, 0, 0, 0)
 
 
 def _yaw_rate(x: np.ndarray) -> float:
@@ -311,6 +375,7 @@ __all__ = [
     "SHIFTED",
     "ActuatorEncoder",
     "ArduPlaneRcEncoder",
+    "CameraStretch",
     "HeadingShaper",
     "HeadingShaping",
     "Px4ActuatorEncoder",

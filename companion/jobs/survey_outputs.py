@@ -41,6 +41,7 @@ def survey_section(report: SurveyReport) -> dict[str, Any]:
         "fallbacks": report.fallbacks, "limited_steps": report.limited_steps,
         "wind_estimator": report.wind_fused, "reached": report.reached,
         "rc_mapping": report.rc_mapping,
+        "camera_commands": [{"time_s": t, "distance_m": d} for t, d in report.camera_commands],
     }
     if report.takeover_s is not None and report.started_s is not None:
         out["durations"] = {
