@@ -22,6 +22,7 @@ from benchmarks import (
     bench_mission_transfer,
     bench_onboard,
     bench_param_fetch,
+    bench_plane_loop,
     bench_planning,
     bench_plants,
     bench_rover_control,
@@ -60,6 +61,9 @@ def main() -> int:
         "mapping": bench_mapping.run((150.0,) if args.quick else (375.0, 750.0, 1500.0)),
         # the rover's RRT* next to OMPL's RRTstar and without its quartile bins; DWA; route
         "planning": bench_planning.run(quick=args.quick),
+        # the plane's job in lockstep (companion + SITL, the Parcel F survey): real-time
+        # factor, CPU per process while it flies, while it waits and without a peer
+        "plane_loop": bench_plane_loop.run("px4", 1 if args.quick else 2),
     }
     text = json.dumps(results, indent=2)
     out = Path(args.out)
