@@ -152,3 +152,35 @@ def test_lower_heights(lower: tuple[str, JobRun, Recording]) -> None:
         assert lane.heading_ratio <= 0.1
         assert max(lane.input_ratio) <= 1.0
     check_photos(run, rec, lanes, trigger_m)
+
+
+# TRMPC vs plain MPC, same wind, same mismatch: the SITL plane 10 % heavier with 10 % less of
+# every aerodynamic coefficient, in 1 m/s turbulence (docs/control.md §10 has 3 m/s too)
+MISMATCH = ("--turbulence", "1", "--param", "SIM_MASS_SCALE=1.1", "--param",
+            "SIM_AERO_SCALE=0.9")
+
+
+@pytest.fixture(scope="module", params=["trmpc", "mpc"])
+def mismatched(request: pytest.FixtureRequest, parcel_f_150: Path,
+               tmp_path_factory: pytest.TempPathFactory) -> tuple[str, JobRun, Recording]:
+    run = fly_job(parcel_f_150, tmp_path_factory.mktemp(f"heavy-{request.param}") / "out",
+                  "px4", request.param, sitl_args=MISMATCH)
+    return request.param, run, read_recording(run)
+
+
+def test_on_a_mismatched_plant_the_tube_flies_on_where_the_plain_mpc_crashes(
+        mismatched: tuple[str, JobRun, Recording]) -> None:
+    controller, run, rec = mismatched
+    crashed = any(t.startswith("CRASH") for t in rec.texts)
+    m = metrics(run)
+    print(controller, run.stderr.strip().splitlines()[-1:], rec.texts,
+          m["survey"]["fallbacks"], m["survey"].get("whole_survey", {}).get("fallback_steps"))
+    if controller == "trmpc":
+        assert run.status == 0 and not crashed, run.stderr
+        for lane in judge_lanes(run, rec, HEIGHT_M):
+            assert lane.height_ratio <= 0.1  # within its ±10 % height bound throughout
+    else:
+        # its QPs infeasible on most steps; its fallback, the shifted plan open loop, does
+        # not bring it back: it sinks into the hillside under the companion's control
+        assert run.status == 1 and crashed
+        assert "disarmed during the survey" in run.stderr

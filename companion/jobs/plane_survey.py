@@ -101,7 +101,9 @@ class SurveyJobSettings:
       outside the tightened sets for tens of seconds (measured: no feasible state until the
       second lane). The controller's first steps are then its robust tube feedback
       K (x - x_ref) alone, clipped to the input bounds (`LinearMpc.step`, counted as
-      fallbacks), until the state enters the feasible set.
+      fallbacks), until the state enters the feasible set. The plain MPC has no such
+      feedback (its fallback without a plan is the trim: it crashed so in 3 m/s turbulence,
+      measured), so it waits for a feasible state however long that takes.
     - `airspeed_rate_hz`: VFR_HUD's rate (the wind estimator's airspeed; fused when new).
     - `shaping`: the heading reference's turn (bank, roll-in), `HeadingShaping`.
     - `max_duration_s`: vehicle time from the start to the landing.
@@ -448,7 +450,9 @@ async def fly_survey(vehicle: Vehicle, runner: OffboardRunner, mission: Mission 
                    last_wire, vehicle.modes.number(auto), settings.max_duration_s,
                    settings.takeover_route_index,
                    (settings.takeover_cross_track_m, settings.takeover_course_error_rad),
-                   settings.takeover_feasible_wait_s)
+                   # the plain MPC has no tube feedback to capture an infeasible start
+                   # (its fallback is the trim alone): it waits for a feasible state
+                   settings.takeover_feasible_wait_s if settings.tube else math.inf)
     types = ["MISSION_ITEM_REACHED", "MISSION_CURRENT", "HEARTBEAT", "STATUSTEXT",
              STATE_MESSAGE]
     with contextlib.ExitStack() as stack:
