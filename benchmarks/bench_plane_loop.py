@@ -17,6 +17,8 @@ python -m benchmarks.bench_plane_loop [--autopilot px4|ardupilot] [--repeats N]
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import re
@@ -59,8 +61,11 @@ def plan(out_dir: Path) -> Path:
     from mission_io.cli import main as mission_io_main
 
     path = out_dir / "parcel_f_150.waypoints"
-    if mission_io_main(["survey", str(PARCEL_F), "--camera", "rededge", "--height-m", "150",
-                        "--terrain", "parcel-f", "--out", str(path)]) != 0:
+    with contextlib.redirect_stdout(io.StringIO()):  # its summary; ours is the JSON
+        status = mission_io_main(["survey", str(PARCEL_F), "--camera", "rededge",
+                                  "--height-m", "150", "--terrain", "parcel-f",
+                                  "--out", str(path)])
+    if status != 0:
         raise RuntimeError("mission-io survey failed")
     return path
 
