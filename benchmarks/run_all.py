@@ -26,6 +26,7 @@ from benchmarks import (
     bench_mission_transfer,
     bench_onboard,
     bench_param_fetch,
+    bench_plane_loop,
     bench_planning,
     bench_plants,
     bench_rover_control,
@@ -77,6 +78,9 @@ def main() -> int:
         # the tiled map build on Dask: Parcel F and a 4-parcel estate (~17 M and ~69 M points
         # at 1500 / m^2: the longest benchmark); --quick or --estate-quick: 150 / m^2
         "estate": bench_estate.run(quick=args.quick or args.estate_quick),
+        # the plane's job in lockstep (companion + SITL, the Parcel F survey): real-time
+        # factor, CPU per process while it flies, while it waits and without a peer
+        "plane_loop": bench_plane_loop.run("px4", 1 if args.quick else 2),
     }
     text = json.dumps(results, indent=2)
     out = Path(args.out)
