@@ -139,6 +139,7 @@ class _Arc:
     radius_m: float
     start_angle_rad: float  # of the radius vector, from north towards east
     sweep_rad: float  # signed: + clockwise seen from above (towards east from north)
+    lane: bool = False  # a gentle bend between two lane legs, flown at cruise
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,25 +150,39 @@ class _Pivot:
 _Piece = _Line | _Arc | _Pivot
 
 
-def _clean_route(route_ne_m: np.ndarray) -> np.ndarray:
+def _clean_route(route_ne_m: np.ndarray, lane_legs: Sequence[bool] | None = None
+                 ) -> tuple[np.ndarray, list[bool] | None]:
     pts = np.asarray(route_ne_m, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise GuidanceError(f"route: expected K × 2 north/east points, got shape {pts.shape}")
     if not np.all(np.isfinite(pts)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
         raise GuidanceError(f"route point {bad}: non-finite coordinate {pts[bad].tolist()}")
-    keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6])
+    if lane_legs is not None and len(lane_legs) != pts.shape[0] - 1:
+        raise GuidanceError(f"lane_legs: {len(lane_legs)} values for {pts.shape[0] - 1} legs")
+    moved = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6
+    keep = np.concatenate([[True], moved])
     pts = pts[keep]
     if pts.shape[0] < 2:
         raise GuidanceError("route: needs at least two distinct points")
-    return pts
+    mask = None if lane_legs is None else [bool(v) for v, m in zip(lane_legs, moved,
+                                                                  strict=True) if m]
+    return pts, mask
 
 
-def _pieces(pts: np.ndarray, s: CopterReferenceSettings) -> list[_Piece]:
-    """Legs between the route's points, corners rounded or turned on the spot."""
+def _pieces(pts: np.ndarray, s: CopterReferenceSettings,
+            lane_legs: Sequence[bool] | None = None) -> list[_Piece]:
+    """Legs between the route's points, corners rounded or turned on the spot. A gentle bend,
+    where the arc of the cruise radius v²/a_lat fits between the legs, is rounded with that
+    arc (flown at cruise: a lane that follows a slightly bent row is not slowed at every
+    vertex); other corners with arcs of up to `turn_radius_m`. `lane_legs`: which legs are
+    lanes (default: those at least `lane_min_length_m` long)."""
     legs = np.diff(pts, axis=0)
     lengths = np.linalg.norm(legs, axis=1)
     dirs = legs / lengths[:, None]
+    lane = ([bool(v) for v in lane_legs] if lane_legs is not None
+            else [bool(n >= s.lane_min_length_m) for n in lengths])
+    cruise_radius = s.speed_m_s**2 / s.max_lateral_acceleration_m_s2
     # per corner: turn angle and the tangent length its arc takes from each adjacent leg
     corner = {}
     for i in range(1, pts.shape[0] - 1):
@@ -180,14 +195,18 @@ def _pieces(pts: np.ndarray, s: CopterReferenceSettings) -> list[_Piece]:
             corner[i] = ("pivot", 0.0, 0.0, angle)
             continue
         half = math.tan(abs(angle) / 2)
-        radius = min(s.turn_radius_m, 0.5 * min(lengths[i - 1], lengths[i]) / half)
+        room = 0.5 * min(lengths[i - 1], lengths[i])
+        if cruise_radius * half <= room:
+            corner[i] = ("gentle", cruise_radius, cruise_radius * half, angle)
+            continue
+        radius = min(s.turn_radius_m, room / half)
         corner[i] = ("arc", radius, radius * half, angle)
     pieces: list[_Piece] = []
     for leg in range(legs.shape[0]):
         start = pts[leg] + dirs[leg] * (corner[leg][2] if leg in corner else 0.0)
         end = pts[leg + 1] - dirs[leg] * (corner[leg + 1][2] if leg + 1 in corner else 0.0)
         if np.linalg.norm(end - start) > 1e-9:
-            pieces.append(_Line(start, end, bool(lengths[leg] >= s.lane_min_length_m)))
+            pieces.append(_Line(start, end, lane[leg]))
         c = corner.get(leg + 1)
         if c is None:
             continue
@@ -200,7 +219,8 @@ def _pieces(pts: np.ndarray, s: CopterReferenceSettings) -> list[_Piece]:
         side = 1.0 if angle > 0 else -1.0
         center = end + side * radius * right
         rel = end - center
-        pieces.append(_Arc(center, radius, math.atan2(rel[1], rel[0]), angle))
+        pieces.append(_Arc(center, radius, math.atan2(rel[1], rel[0]), angle,
+                           kind == "gentle" and lane[leg] and lane[leg + 1]))
     return pieces
 
 
@@ -274,7 +294,7 @@ def _sample_2d(pieces: list[_Piece], s: CopterReferenceSettings
             yaw = ang + side * math.pi / 2  # the tangent
             limit = np.full(count, min(s.speed_m_s, math.sqrt(
                 s.max_lateral_acceleration_m_s2 * piece.radius_m)))
-            phase = np.full(count, int(CopterPhase.TURN))
+            phase = np.full(count, int(CopterPhase.LANE if piece.lane else CopterPhase.TURN))
         if cur:  # drop the duplicated joint sample
             n, e, yaw, limit, phase = n[1:], e[1:], yaw[1:], limit[1:], phase[1:]
         cur.append((n, e, np.unwrap(yaw), limit, phase))
@@ -369,20 +389,25 @@ def build_copter_reference(route_ne_m: np.ndarray, ground: Ground, *,
                            settings: CopterReferenceSettings | None = None,
                            origin_alt_m: float | None = None,
                            initial_yaw_rad: float | None = None,
-                           rows: Sequence[CanopyRow] | None = None) -> CopterReference:
+                           rows: Sequence[CanopyRow] | None = None,
+                           lane_legs: Sequence[bool] | None = None,
+                           raise_return: bool = True) -> CopterReference:
     """The reference for `route_ne_m` (K × 2 local north/east points, the first is home) over
     the terrain `ground` (module docstring). `origin_alt_m`: the local frame's origin altitude
     in the ground's datum (default: the ground at home, so home is down 0). `initial_yaw_rad`:
     the vehicle's yaw on the ground (default: the first leg's heading). `rows`: the canopy the
-    return leg must clear by `min_return_clearance_m`."""
+    return leg must clear by `min_return_clearance_m`. `lane_legs`: per leg of the route
+    (K − 1), whether it is a lane (the LANE phase); default: the legs of at least
+    `lane_min_length_m`. `raise_return`: below `min_return_clearance_m`, raise the return
+    height until the leg clears (default); False: `GuidanceError` naming where it does not."""
     s = settings or CopterReferenceSettings()
-    pts = _clean_route(route_ne_m)
+    pts, lane_mask = _clean_route(route_ne_m, lane_legs)
     home = pts[0]
     ground_home = float(np.asarray(ground(home[:1], home[1:])).ravel()[0])
     origin = ground_home if origin_alt_m is None else float(origin_alt_m)
     if not math.isfinite(origin):
         raise GuidanceError(f"origin_alt_m {origin!r} is not finite")
-    pieces = _pieces(pts, s)
+    pieces = _pieces(pts, s, lane_mask)
     runs_2d = _sample_2d(pieces, s)
     # the in-row path's heights: one ramp over all its runs, waypoints at the run ends
     n_all = np.concatenate([r[0] for r in runs_2d])
@@ -417,6 +442,15 @@ def build_copter_reference(route_ne_m: np.ndarray, ground: Ground, *,
             deficit = s.min_return_clearance_m - clearance.min_clearance_m
             if deficit <= 0.0:
                 break
+            if not raise_return:
+                over = ("the canopy of row " + str(clearance.row_index)
+                        if clearance.row_index is not None else "the ground")
+                raise GuidanceError(
+                    f"the return leg home at {ret_h:g} m above the terrain passes "
+                    f"{clearance.min_clearance_m:.2f} m over {over} at north "
+                    f"{clearance.at_ne_m[0]:.1f} m, east {clearance.at_ne_m[1]:.1f} m (local "
+                    f"frame): it must clear by {s.min_return_clearance_m:g} m (it does from "
+                    f"{math.ceil((ret_h + deficit) * 100) / 100:.2f} m up)")
             ret_h += deficit + 0.01
             leg = (Waypoint(end_n, end_e, ground_end + ret_h),
                    Waypoint(float(home[0]), float(home[1]), ground_home + ret_h))

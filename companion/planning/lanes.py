@@ -109,16 +109,19 @@ def centre_in_gap(m: VineyardMap, geometry: RoverGeometry, c: FloatArray,
 
 
 def lane_passes(m: VineyardMap, geometry: RoverGeometry, mouth_extra_m: float = 0.2,
-                step_m: float = 0.5) -> list[LanePass]:
+                step_m: float = 0.5, centre_reach_m: float = 0.15) -> list[LanePass]:
     """Every corridor of the map as a LanePass (module docstring); RouteError when the vehicle
-    does not fit a lane or no mouth fits in the headland."""
+    does not fit a lane or no mouth fits in the headland. `centre_reach_m`: how far
+    `centre_in_gap` may move the line sideways (0: the mid-line of the row axes, as the
+    quadrotor flies it, farthest from both axes)."""
     rows = {r.id: r for r in m.rows}
     out = []
     reach = m.reading.row_end_keepout_m + 0.5 * geometry.length_m + mouth_extra_m
     for lane in m.lanes:
         if len(lane.centre) < 2:
             continue
-        c = centre_in_gap(m, geometry, lane.centre)
+        c = (centre_in_gap(m, geometry, lane.centre, centre_reach_m) if centre_reach_m > 0
+             else np.asarray(lane.centre, float))
         ext = []
         for side in SIDES:
             if side == "start":
