@@ -14,6 +14,9 @@ answers every state stamp-only, so a lockstep SITL stays in lockstep from take-o
 The plane's job (terrain-following survey with the tube MPC) and the rover's are not built
 yet: asked for, `companion run` says so and exits 2.
 
+``--vehicle copter --map DIR`` (without --mission) flies the quadrotor's in-row flight under
+the companion's MPC and lands at home: `companion.jobs.copter_run`.
+
 `--out DIR` gets `run.tlog` (every message sent and received, as MAVExplorer and Mission
 Planner read it), `telemetry.csv` (the state stream: one row per ODOMETRY) and `metrics.json`
 (outcome, durations, states answered and missed, mode changes); each is written beside its
@@ -72,6 +75,11 @@ def add_run_command(subparsers: Any) -> argparse.ArgumentParser:
                         help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:, serial, udp:// ...")
     parser.add_argument("--mission", metavar="FILE", help=".waypoints or .plan")
     parser.add_argument("--map", metavar="DIR", help="a `companion map build` directory")
+    parser.add_argument("--route", metavar="DIR", help="a `companion plan` folder to fly")
+    parser.add_argument("--lanes", type=int, metavar="N",
+                        help="fly only the route's first N lanes")
+    parser.add_argument("--return-agl-m", type=float, default=3.0, metavar="M",
+                        help="copter: the return home's height above the terrain (default 3)")
     parser.add_argument("--terrain", metavar="FILE", help="GeoTIFF DEM, or 'parcel-f'")
     parser.add_argument("--controller", metavar="NAME", help="the offboard controller")
     parser.add_argument("--out", metavar="DIR", help="where run.tlog, telemetry.csv and "
@@ -297,6 +305,11 @@ async def _run_session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, An
 
 def run_command(args: argparse.Namespace) -> int:
     """`companion run`; returns the exit status (see the module docstring)."""
+    if args.vehicle == VehicleKind.COPTER.value and args.map is not None \
+            and args.mission is None:
+        from companion.jobs.copter_run import run_copter_map  # imports this module
+
+        return run_copter_map(args)
     try:
         inputs = _inputs(args)
         outputs = _Outputs(inputs.out)

@@ -91,6 +91,50 @@ def quaternion_from_euler(roll_rad: float, pitch_rad: float,
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
+@dataclass(frozen=True)
+class RateBridge:
+    """The wrench through an autopilot's attitude-and-rate loops (SET_ATTITUDE_TARGET), for
+    autopilots that take no torques: the attitude setpoint is the attitude the vehicle has
+    (no attitude error: the attitude loop adds nothing) and the body-rate feed-forward is the
+    rate it has plus the MPC's angular acceleration J⁻¹τ over the rate loop's proportional
+    gain (1/s: angular acceleration per rate error), so the rate loop's P term gives the
+    MPC's torque back. Sending the plan's next attitude and rates instead leaves the inner
+    loops tracking a rate one 20 ms step ahead, whose change they reach only after their own
+    time constant (1/6 s in yaw): measured, the yaw then coasts through a turn on the spot.
+
+    The gains are the autopilot's rate-loop P gains in those units: the defaults are the
+    SITL's (PX4-style MC_*RATE_P acting on angular acceleration, `sitl/onboard/copter.py`);
+    for another autopilot, its own."""
+
+    rate_gain_roll_pitch_1_s: float = 14.0
+    rate_gain_yaw_1_s: float = 6.0
+    inertia_kg_m2: tuple[float, float, float] = (0.0517, 0.0517, 0.1018)
+
+    def __post_init__(self) -> None:
+        values = (self.rate_gain_roll_pitch_1_s, self.rate_gain_yaw_1_s, *self.inertia_kg_m2)
+        if not all(math.isfinite(v) and v > 0.0 for v in values):
+            raise ControlSettingsError("RateBridge: gains and inertia must be > 0")
+
+
+def attitude_target_via_rates(command: CopterCommand, quaternion: tuple[float, float, float,
+                                                                         float],
+                              rates_rad_s: tuple[float, float, float], time_boot_ms: int,
+                              target_system: int, target_component: int, bridge: RateBridge,
+                              settings: AttitudeTargetSettings | None = None
+                              ) -> mavlink.MAVLink_set_attitude_target_message:
+    """SET_ATTITUDE_TARGET carrying the wrench through the rate loop (`RateBridge`):
+    `quaternion` and `rates_rad_s` are the vehicle's own (w, x, y, z; body FRD)."""
+    s = settings or AttitudeTargetSettings()
+    jx, jy, jz = bridge.inertia_kg_m2
+    kr, ky = bridge.rate_gain_roll_pitch_1_s, bridge.rate_gain_yaw_1_s
+    p, q, r = rates_rad_s
+    ff = (p + command.roll_torque_nm / (jx * kr), q + command.pitch_torque_nm / (jy * kr),
+          r + command.yaw_torque_nm / (jz * ky))
+    return mavlink.MAVLink_set_attitude_target_message(
+        int(time_boot_ms), target_system, target_component, 0, list(quaternion), ff[0], ff[1],
+        ff[2], thrust_field(command, s))
+
+
 def actuator_control_target(command: CopterCommand, time_usec: int, target_system: int,
                             target_component: int
                             ) -> mavlink.MAVLink_set_actuator_control_target_message:

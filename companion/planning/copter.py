@@ -70,7 +70,7 @@ class CopterProfile:
     speed_m_s: float = 3.0
     turn_speed_m_s: float = 1.22
     simplify_m: float = 0.05
-    mouth_extra_m: float = 0.2
+    mouth_extra_m: float = 2.5
     max_lanes: int | None = None
 
     def __post_init__(self) -> None:

@@ -1,0 +1,229 @@
+"""The quadrotor's in-row flight under the companion's linear MPC (issue 10; paper §4.2).
+
+`fly_copter_map`: the vehicle's home → the flight planned over the map folder
+(`copter_plan.plan_copter_flight`: route, DEM, canopy, reference, the return checked) → armed
+on the ground at home → offboard through the loop runner, one MPC step per ODOMETRY state:
+
+* PX4 flavour: OFFBOARD, `SET_ACTUATOR_CONTROL_TARGET` group 0 — the wrench itself, normalised
+  torques and thrust (`copter_setpoints.actuator_control_target`; PX4 before 1.14 and our SITL);
+* ArduPilot flavour: GUIDED, `SET_ATTITUDE_TARGET` — the same wrench through the autopilot's
+  attitude and rate loops (`copter_setpoints.RateBridge`: the attitude it has, the body-rate
+  feed-forward that makes its rate loop give the MPC's torque) and the collective normalised
+  to the four motors' maximum (a real ArduCopter reads that thrust as thrust only with
+  GUID_OPTIONS bit 3 set, see docs/control_copter.md §6);
+
+from take-off at home through the lanes, the climb and the diagonal return to the landing at
+home; then handed back to the autopilot's landing mode (LAND / AUTO.LAND: on the ground it
+holds the motors at idle) and disarmed. Done once disarmed within `home_tolerance_m` of home.
+Aborted with the reason when the runner's job was (the pilot took over, the link went quiet),
+or the vehicle ends up elsewhere.
+
+The MPC's input is the ODOMETRY state (position in the local NED frame, whose origin is home;
+velocity and body rates in the body frame, FRD, rotated here into NED for the velocity).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.control.copter_mpc import CopterController, CopterPlanSource
+from companion.control.copter_setpoints import (
+    RateBridge,
+    actuator_control_target,
+    attitude_target_via_rates,
+)
+from companion.errors import CompanionError
+from companion.guidance.copter_reference import CopterReferenceSettings
+from companion.jobs.copter_plan import CopterPlan, plan_copter_flight
+from companion.planning.copter import CopterProfile
+from companion.services.offboard import (
+    HandBack,
+    JobOutcome,
+    OdometryState,
+    OffboardRunner,
+    ardupilot_guided,
+    px4_offboard,
+)
+from companion.vehicle import Vehicle
+from mission_io.geo import GeoPoint
+from mission_io.modes import Flavour, VehicleKind
+
+Message = Any
+
+
+class CopterJobError(CompanionError, ValueError):
+    """A copter job that cannot be flown as asked (the wrong vehicle kind)."""
+
+
+@dataclass(frozen=True)
+class CopterJobSettings:
+    """- `profile`, `reference`: the route's and the reference's settings;
+    - `home_tolerance_m`: the landing counts as at home within this (horizontal);
+    - `disarm_timeout_s`: how long (wall clock) the autopilot may take to disarm."""
+
+    profile: CopterProfile = field(default_factory=CopterProfile)
+    reference: CopterReferenceSettings = field(default_factory=CopterReferenceSettings)
+    home_tolerance_m: float = 0.5
+    disarm_timeout_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name in ("home_tolerance_m", "disarm_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise CopterJobError(f"CopterJobSettings.{name} must be > 0, got {value!r}")
+
+
+def state_vector(state: OdometryState) -> np.ndarray:
+    """The MPC's 12-state (`companion/control/quadrotor.py`: NED position, NED velocity, ZYX
+    Euler angles, body rates) from an ODOMETRY state."""
+    w, x, y, z = state.quaternion
+    norm = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    v = np.asarray(state.velocity_m_s, float)
+    if state.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:
+        # body -> NED: the rotation matrix of the unit quaternion
+        r = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        v = r @ v
+    return np.array([*state.position_m, *v, roll, pitch, yaw, *state.rates_rad_s], float)
+
+
+@dataclass(eq=False)
+class CopterSteps:
+    """Every commanded step, as the companion saw and commanded it."""
+
+    times_s: list[float] = field(default_factory=list)
+    states: list[np.ndarray] = field(default_factory=list)
+    inputs: list[np.ndarray] = field(default_factory=list)
+    reference_index: list[int] = field(default_factory=list)
+    plans: list[CopterPlanSource] = field(default_factory=list)
+    solve_times_s: list[float] = field(default_factory=list)
+
+
+class CopterMpcController:
+    """The runner's controller: one MPC step per state, the messages for the flavour; done
+    once the reference has ended (on the ground at home)."""
+
+    def __init__(self, mpc: CopterController, plan: CopterPlan, flavour: Flavour,
+                 target: tuple[int, int]) -> None:
+        self.mpc = mpc
+        self.plan = plan
+        self.flavour = flavour
+        self.target = target
+        self.steps = CopterSteps()
+        self._start_s: float | None = None
+        self._duration_s = plan.reference.trajectory.samples * plan.reference.trajectory.dt_s
+        self._done = False
+        p = mpc.design.params
+        self.bridge = RateBridge(inertia_kg_m2=(p.jx_kg_m2, p.jy_kg_m2, p.jz_kg_m2))
+
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    def step(self, state: OdometryState) -> Sequence[Message]:
+        t = state.time_s
+        if self._start_s is None:
+            self._start_s = t
+            self.mpc.set_trajectory(self.plan.reference.trajectory, start_time_s=t)
+        x = state_vector(state)
+        command, status = self.mpc.control(x, t)
+        s = self.steps
+        s.times_s.append(t)
+        s.states.append(x)
+        s.inputs.append(command.inputs)
+        s.reference_index.append(status.reference_index)
+        s.plans.append(status.plan)
+        s.solve_times_s.append(status.solve_time_s)
+        if t - self._start_s >= self._duration_s:
+            self._done = True
+        if self.flavour is Flavour.PX4:
+            return [actuator_control_target(command, state.time_usec, *self.target)]
+        return [attitude_target_via_rates(command, state.quaternion, state.rates_rad_s,
+                                          state.time_usec // 1000, *self.target,
+                                          self.bridge)]
+
+
+@dataclass(frozen=True, eq=False)
+class CopterReport:
+    """How the flight ended (vehicle times, s) and what was flown."""
+
+    outcome: JobOutcome
+    reason: str
+    plan: CopterPlan | None
+    steps: CopterSteps
+    fallbacks: int
+    started_s: float | None
+    ended_s: float | None
+    landed_from_home_m: float | None
+
+
+def landing_mode(vehicle: Vehicle) -> str:
+    return "AUTO.LAND" if vehicle.flavour is Flavour.PX4 else "LAND"
+
+
+async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str | Path,
+                         settings: CopterJobSettings | None = None,
+                         on_planned: Callable[[CopterPlan], None] | None = None
+                         ) -> CopterReport:
+    """Plan over `map_dir` from the vehicle's home, fly it, land and disarm (module
+    docstring). The planner's errors (`CopterPlanError`, `PlanningError`) propagate: bad input,
+    raised before anything is armed."""
+    s = settings or CopterJobSettings()
+    if vehicle.kind is not VehicleKind.COPTER:
+        raise CopterJobError(f"the copter's job cannot fly a {vehicle.kind.value}")
+    home = await vehicle.home()
+    where = GeoPoint(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+    plan = await asyncio.to_thread(plan_copter_flight, map_dir, where, s.profile, s.reference)
+    if on_planned is not None:
+        on_planned(plan)
+    mpc = await asyncio.to_thread(CopterController.build)
+    controller = CopterMpcController(mpc, plan, vehicle.flavour, vehicle.target)
+    path = px4_offboard() if vehicle.flavour is Flavour.PX4 else ardupilot_guided()
+    async with runner.hold():
+        if vehicle.flavour is Flavour.ARDUPILOT:
+            await vehicle.set_mode("GUIDED")
+        await vehicle.arm()
+    report = await runner.run(controller, path, HandBack(landing_mode(vehicle)))
+    steps = controller.steps
+    fallbacks = sum(p is not CopterPlanSource.QP for p in steps.plans)
+    landed = None
+    if report.outcome is JobOutcome.DONE:
+        if vehicle.armed:
+            async with runner.hold():
+                await vehicle.disarm(confirm=False)
+            await vehicle.wait_heartbeat(lambda hb: not hb.armed, "disarmed",
+                                         timeout_s=s.disarm_timeout_s)
+        last = vehicle.latest("ODOMETRY")
+        if last is not None:
+            landed = math.hypot(last.x, last.y)
+    outcome, reason = report.outcome, report.reason
+    if outcome is JobOutcome.DONE:
+        if landed is None:
+            outcome, reason = JobOutcome.ABORTED, "no state after the landing"
+        elif landed > s.home_tolerance_m:
+            outcome, reason = JobOutcome.ABORTED, (
+                f"landed {landed:.2f} m from home (more than {s.home_tolerance_m:g} m)")
+        else:
+            lanes = len(plan.route.passes)
+            reason = (f"{lanes} lane(s) flown, back home and landed {landed:.2f} m from it, "
+                      "disarmed")
+    return CopterReport(outcome, reason, plan, steps, fallbacks, report.started_s,
+                        report.ended_s, landed)
+
+
+__all__ = ["CopterJobError", "CopterJobSettings", "CopterMpcController", "CopterReport",
+           "CopterSteps", "fly_copter_map", "landing_mode", "state_vector"]

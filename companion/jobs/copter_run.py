@@ -1,0 +1,277 @@
+"""`companion run --vehicle copter --connect URL --map DIR [--route DIR] --out DIR`: the
+quadrotor's in-row flight under the MPC (`companion.jobs.copter`), as `companion run` runs
+its other jobs (`companion.run`: the same outputs, signals and exit statuses).
+
+Exit 0 once landed back at home and disarmed; 1 when aborted (the reason in one line on
+stderr); 2 for bad input (one line, no traceback) — among them a map the flight cannot be
+planned on (no lane fits, home outside the parcel, a return home that does not clear the
+canopy by 1 m: the message says where, and from what `--return-agl-m` it would).
+
+`--out DIR` gets `run.tlog`, `telemetry.csv` (one row per ODOMETRY), `metrics.json` (outcome,
+durations, states, mode changes and the flight's figures from the companion's own steps:
+height above the terrain and speed on the lanes, distance from the row axes, the return's
+clearance, the landing, inputs against their limits, effort in turns and lanes, QP solve
+times, fallbacks) and `flight.npz` (every commanded step: time, state, inputs, reference
+sample, and the reference itself), each written under a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import io
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.control.copter_metrics import flight_metrics
+from companion.control.copter_mpc import CopterPlanSource, design_copter
+from companion.errors import VehicleError
+from companion.guidance.copter_reference import CopterReferenceSettings
+from companion.guidance.errors import GuidanceError
+from companion.jobs.copter import CopterJobSettings, CopterReport, fly_copter_map
+from companion.jobs.copter_plan import CopterPlanError
+from companion.planning.copter import CopterProfile
+from companion.planning.errors import PlanningError
+from companion.planning.mapdata import load_map
+from companion.run import RunInputError, _ModeLog, _Outputs
+from companion.services.offboard import JobOutcome, OffboardRunner, RunnerSettings
+from companion.vehicle import VehicleSettings, open_vehicle
+from mission_io.atomic import write_bytes_atomic
+from mission_io.errors import LinkError, MissionIoError, ProtocolError
+from mission_io.link import parse_url
+from mission_io.modes import VehicleKind
+
+Message = Any
+
+
+def _settings(args: argparse.Namespace) -> tuple[CopterJobSettings, Path | None]:
+    try:
+        parse_url(args.connect)
+    except LinkError as exc:
+        raise RunInputError(f"--connect: {exc}") from None
+    if args.route is not None:
+        raise RunInputError(f"--route {args.route}: a planned route folder is not built for "
+                            "the copter yet (`companion plan` plans the rover's); the copter "
+                            "plans its own route through --map")
+    if args.controller is not None and args.controller != "mpc":
+        raise RunInputError(f"--controller {args.controller}: the copter's map job flies the "
+                            "linear MPC ('mpc')")
+    for name, value in (("--timeout", args.timeout_s), ("--max-time-s", args.max_time_s),
+                        ("--return-agl-m", args.return_agl_m)):
+        if not (math.isfinite(value) and value > 0):
+            raise RunInputError(f"{name} must be a number > 0, not {value!r}")
+    if args.lanes is not None and args.lanes < 1:
+        raise RunInputError(f"--lanes must be >= 1, not {args.lanes}")
+    if not os.path.isdir(args.map):
+        raise RunInputError(f"--map {args.map}: not a directory")
+    try:
+        load_map(args.map)  # read again once home is known; bad folders fail here, early
+    except PlanningError as exc:
+        raise RunInputError(f"--map: {exc}") from None
+    out = None
+    if args.out is not None:
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise RunInputError(f"--out {args.out}: exists and is not a directory")
+    try:
+        reference = CopterReferenceSettings(return_height_agl_m=args.return_agl_m)
+    except GuidanceError as exc:
+        raise RunInputError(f"--return-agl-m: {exc}") from None
+    return CopterJobSettings(CopterProfile(max_lanes=args.lanes), reference), out
+
+
+def _flight_figures(report: CopterReport) -> dict[str, Any]:
+    plan, steps = report.plan, report.steps
+    if plan is None or not steps.states:
+        return {}
+    states, inputs = np.array(steps.states), np.array(steps.inputs)
+    m = flight_metrics(states, inputs, np.array(steps.reference_index), plan.reference,
+                       plan.rows, plan.ground, design_copter())
+    solve = np.array(steps.solve_times_s) * 1e6
+    return {
+        "lanes": len(plan.route.passes), "route_length_m": round(plan.route.length_m, 2),
+        "return_height_agl_m": plan.reference.return_height_agl_m,
+        "return_clearance_planned_m": None if plan.reference.return_clearance is None
+        else round(plan.reference.return_clearance.min_clearance_m, 3),
+        "steps": len(steps.states), "fallbacks": report.fallbacks,
+        "lane_height_error_max_m": round(m.lane_height_error_max_m, 4),
+        "lane_speed_m_s": [round(m.lane_speed_min_m_s, 3), round(m.lane_speed_max_m_s, 3)],
+        "lane_cross_track_max_m": round(m.lane_cross_track_max_m, 4),
+        "min_row_distance_m": round(m.min_row_distance_m, 3),
+        "return_min_clearance_m": None if m.return_min_clearance_m is None
+        else round(m.return_min_clearance_m, 3),
+        "landing_distance_m": round(m.landing_distance_m, 3),
+        "input_limit_ratio_max": round(m.input_limit_ratio_max, 3),
+        "effort": {"lanes_torque_rms": round(m.effort_lanes.torque_rms, 5),
+                   "turns_torque_rms": round(m.effort_turns.torque_rms, 5),
+                   "lanes_thrust_rate_rms_n_s": round(m.effort_lanes.thrust_rate_rms_n_s, 4),
+                   "turns_thrust_rate_rms_n_s": round(m.effort_turns.thrust_rate_rms_n_s, 4)},
+        "solver_us": {"median": round(float(np.median(solve)), 1),
+                      "p99": round(float(np.percentile(solve, 99)), 1)},
+    }
+
+
+def _flight_npz(report: CopterReport) -> bytes:
+    plan, steps = report.plan, report.steps
+    assert plan is not None
+    tr = plan.reference.trajectory
+    buffer = io.BytesIO()
+    np.savez_compressed(
+        buffer, time_s=np.array(steps.times_s), states=np.array(steps.states).reshape(-1, 12),
+        inputs=np.array(steps.inputs).reshape(-1, 4),
+        reference_index=np.array(steps.reference_index, dtype=int),
+        plan_source=np.array([list(CopterPlanSource).index(p) for p in steps.plans], dtype=int),
+        reference_position_ned_m=tr.position_ned_m, reference_yaw_rad=tr.yaw_rad,
+        reference_phase=plan.reference.phase, reference_ground_m=plan.reference.ground_m,
+        origin_alt_m=np.array(plan.reference.origin_alt_m))
+    return buffer.getvalue()
+
+
+class _CopterOutputs(_Outputs):
+    """`companion.run`'s outputs plus the files this job adds (written atomically)."""
+
+    def __init__(self, out: Path | None) -> None:
+        super().__init__(out)
+        self.extra: dict[str, bytes] = {}
+
+    def finish(self, metrics: dict[str, Any]) -> None:
+        if self.out is not None:
+            for name, data in self.extra.items():
+                write_bytes_atomic(self.out / name, data)
+        super().finish(metrics)
+
+
+async def _session(args: argparse.Namespace, settings: CopterJobSettings,
+                   outputs: _CopterOutputs, metrics: dict[str, Any]) -> tuple[int, str]:
+    vs = VehicleSettings(connect_timeout_s=args.timeout_s,
+                         tlog_path=os.fspath(outputs.tlog_part)
+                         if outputs.tlog_part is not None else None)
+
+    def on_open(link: Any) -> None:
+        if link.endpoint.kind in ("udpin", "tcpin") and link.local_address is not None:
+            host, port = link.local_address
+            print(f"companion run: listening on {link.endpoint.kind}:{host}:{port}",
+                  flush=True)
+
+    report: CopterReport | None = None
+    try:
+        async with open_vehicle(args.connect, vs, on_open=on_open) as vehicle:
+            metrics.update(flavour=vehicle.flavour.value, system_id=vehicle.target[0])
+            if vehicle.kind is not VehicleKind.COPTER:
+                raise RunInputError(f"--vehicle copter: the autopilot at {args.connect} is a "
+                                    f"{vehicle.kind.value}")
+            print(f"companion run: copter ({vehicle.flavour.value}, system "
+                  f"{vehicle.target[0]}, {vehicle.mode}) on {args.connect}: planning the "
+                  f"in-row flight through {args.map} from its home", flush=True)
+            outputs.vehicle = vehicle
+            modes = _ModeLog(vehicle)
+
+            def on_state(msg: Message) -> None:
+                modes.on_state(msg)
+                outputs.on_state(msg)
+
+            runner_settings = RunnerSettings(max_job_s=args.max_time_s)
+            with vehicle.link.listen(["HEARTBEAT"], modes.on_heartbeat, source=vehicle.target):
+                try:
+                    async with OffboardRunner(vehicle, runner_settings,
+                                              on_state=on_state) as runner:
+                        try:
+                            report = await fly_copter_map(vehicle, runner, args.map, settings)
+                        finally:
+                            st = runner.stats
+                            metrics["states"] = {
+                                "received": st.states, "answered": st.answered,
+                                "stamp_only": st.stamp_only, "commanded": st.commanded,
+                                "held": st.held}
+                            metrics["misses"] = {"superseded": st.superseded, "gaps": st.gaps}
+                            metrics["durations"]["vehicle_s"] = st.vehicle_time_s
+                finally:
+                    metrics["mode_changes"] = modes.changes
+    except VehicleError as exc:
+        return 1, str(exc)
+    except ProtocolError as exc:
+        return 1, f"the vehicle did not do as asked: {exc}"
+    except (CopterPlanError, PlanningError) as exc:
+        raise RunInputError(str(exc)) from None
+    assert report is not None
+    metrics["flight"] = _flight_figures(report)
+    metrics["flight"].update(started_s=report.started_s, ended_s=report.ended_s)
+    if report.plan is not None and report.steps.states:
+        outputs.extra["flight.npz"] = _flight_npz(report)
+    return (0 if report.outcome is JobOutcome.DONE else 1), report.reason
+
+
+async def _run(args: argparse.Namespace, settings: CopterJobSettings,
+               outputs: _CopterOutputs, metrics: dict[str, Any]) -> tuple[int, str]:
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+    assert task is not None
+    stopped_by: list[str] = []
+
+    def stop(name: str) -> None:
+        stopped_by.append(name)
+        task.cancel()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop, sig.name)
+    try:
+        return await _session(args, settings, outputs, metrics)
+    except asyncio.CancelledError:
+        if not stopped_by:
+            raise
+        return 1, f"stopped by {stopped_by[0]}"
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+
+
+def run_copter_map(args: argparse.Namespace) -> int:
+    """The copter's map job (module docstring); the exit status."""
+    try:
+        settings, out = _settings(args)
+        outputs = _CopterOutputs(out)
+    except RunInputError as exc:
+        print(f"companion run: {exc}", file=sys.stderr)
+        return 2
+    metrics: dict[str, Any] = {
+        "command": "companion run", "vehicle": "copter", "flavour": None, "system_id": None,
+        "job": "copter-map", "outcome": "aborted", "reason": "",
+        "durations": {"wall_s": 0.0, "vehicle_s": 0.0}, "map": str(args.map),
+        "mode_changes": [],
+    }
+    start = time.monotonic()
+    status, reason = 1, "interrupted"
+    try:
+        status, reason = asyncio.run(_run(args, settings, outputs, metrics))
+    except KeyboardInterrupt:
+        status, reason = 1, "interrupted"
+    except RunInputError as exc:
+        status, reason = 2, str(exc)
+    except LinkError as exc:
+        status, reason = 2, f"--connect: {exc}"
+    finally:
+        metrics["durations"]["wall_s"] = time.monotonic() - start
+        metrics["outcome"] = "done" if status == 0 else "aborted"
+        metrics["reason"] = reason
+        try:
+            outputs.finish(metrics)
+        except (OSError, MissionIoError) as exc:
+            print(f"companion run: --out: {exc}", file=sys.stderr)
+            status = status or 1
+    if status == 0:
+        print(f"companion run: done: {reason}", flush=True)
+    elif status == 1:
+        print(f"companion run: aborted: {reason}", file=sys.stderr)
+    else:
+        print(f"companion run: {reason}", file=sys.stderr)
+    return status
+
+
+__all__ = ["run_copter_map"]
