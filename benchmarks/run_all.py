@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from benchmarks import (
+    bench_copter_loop,
     bench_copter_mpc,
     bench_lockstep,
     bench_mapping,
@@ -52,6 +53,8 @@ def main() -> int:
         # the quadrotor's linear MPC: set-up, per-step cost, DAQP next to OSQP, warm and cold
         "copter_mpc": bench_copter_mpc.run(repeats=repeats,
                                            seconds=10.0 if args.quick else 40.0),
+        # the quadrotor's in-row flight, companion and SITL in lockstep: sim-to-wall, CPU
+        "copter_loop": bench_copter_loop.run(1, 1 if args.quick else 3),
         "lockstep": bench_lockstep.run(2.0 if args.quick else 4.0, 1 if args.quick else 3),
         "param_fetch": bench_param_fetch.run(1 if args.quick else 3),
         # the companion's offboard runner: CPU per vehicle per simulated second

@@ -179,6 +179,22 @@ def canopy_rows(folder: Path, m: VineyardMap, dem: GeoTiffTerrain, frame: LocalF
     return tuple(out), tuple(ids)
 
 
+def home_beside_first_lane(folder: str | Path, profile: CopterProfile | None = None,
+                           out_m: float = 3.0) -> GeoPoint:
+    """Where an operator would put the quadrotor down: `out_m` beyond the mouth its route
+    enters first, in the headland, on the ground (the DEM's height) — for simulated flights
+    (the SITL's --home) and benchmarks."""
+    m = load_map(folder)
+    route = plan_copter_route(m, profile)
+    lane, side = route.passes[0], route.entry_sides[0]
+    heading = lane.outward_rad(side)
+    xy = lane.mouth(side) + out_m * np.array([math.cos(heading), math.sin(heading)])
+    lon, lat = m.to_lonlat(xy[:1], xy[1:])
+    dem = GeoTiffTerrain.open(Path(folder) / "dem.tif")
+    alt = float(np.asarray(dem.heights_xy(*m.to_crs(xy[:1], xy[1:])), float)[0])
+    return GeoPoint(float(lat[0]), float(lon[0]), alt)
+
+
 def plan_copter_flight(folder: str | Path, home: GeoPoint,
                        profile: CopterProfile | None = None,
                        settings: CopterReferenceSettings | None = None) -> CopterPlan:
@@ -215,4 +231,5 @@ def plan_copter_flight(folder: str | Path, home: GeoPoint,
     return CopterPlan(m, route, frame, route_ne, lane_legs, rows, ids, ground, reference)
 
 
-__all__ = ["CopterPlan", "CopterPlanError", "MapGround", "canopy_rows", "plan_copter_flight"]
+__all__ = ["CopterPlan", "CopterPlanError", "MapGround", "canopy_rows", "home_beside_first_lane",
+           "plan_copter_flight"]

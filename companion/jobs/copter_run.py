@@ -12,7 +12,8 @@ durations, states, mode changes and the flight's figures from the companion's ow
 height above the terrain and speed on the lanes, distance from the row axes, the return's
 clearance, the landing, inputs against their limits, effort in turns and lanes, QP solve
 times, fallbacks) and `flight.npz` (every commanded step: time, state, inputs, reference
-sample, and the reference itself), each written under a temporary name and renamed.
+sample, and the reference itself) and the pictures of Figs 20-21 (`copter_plots`: track.png,
+track_3d.png, states.png, inputs.png), each written under a temporary name and renamed.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from companion.control.copter_mpc import CopterPlanSource, design_copter
 from companion.errors import VehicleError
 from companion.guidance.copter_reference import CopterReferenceSettings
 from companion.guidance.errors import GuidanceError
+from companion.jobs import copter_plots
 from companion.jobs.copter import CopterJobSettings, CopterReport, fly_copter_map
 from companion.jobs.copter_plan import CopterPlanError
 from companion.planning.copter import CopterProfile
@@ -148,6 +150,17 @@ class _CopterOutputs(_Outputs):
         super().finish(metrics)
 
 
+def _pictures(report: CopterReport) -> dict[str, bytes]:
+    plan, steps = report.plan, report.steps
+    assert plan is not None
+    t, x = np.array(steps.times_s), np.array(steps.states)
+    u, k = np.array(steps.inputs), np.array(steps.reference_index, dtype=int)
+    return {"track.png": copter_plots.track_png(plan, x, k),
+            "track_3d.png": copter_plots.track_3d_png(plan, x),
+            "states.png": copter_plots.states_png(plan, t, x, k),
+            "inputs.png": copter_plots.inputs_png(plan, design_copter(), t, u, k)}
+
+
 async def _session(args: argparse.Namespace, settings: CopterJobSettings,
                    outputs: _CopterOutputs, metrics: dict[str, Any]) -> tuple[int, str]:
     vs = VehicleSettings(connect_timeout_s=args.timeout_s,
@@ -203,8 +216,9 @@ async def _session(args: argparse.Namespace, settings: CopterJobSettings,
     assert report is not None
     metrics["flight"] = _flight_figures(report)
     metrics["flight"].update(started_s=report.started_s, ended_s=report.ended_s)
-    if report.plan is not None and report.steps.states:
+    if report.plan is not None and report.steps.states and outputs.out is not None:
         outputs.extra["flight.npz"] = _flight_npz(report)
+        outputs.extra.update(_pictures(report))
     return (0 if report.outcome is JobOutcome.DONE else 1), report.reason
 
 
