@@ -70,7 +70,7 @@ def launch(folder: Path, out: Path, autopilot: str, lanes: int, home: GeoPoint, 
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     sitl = None
     try:
-        port = listening_port(companion)
+        port = listening_port(companion, timeout_s=120.0)
         command = [sys.executable, "-m", "sitl", "--vehicle", "copter", "--autopilot",
                    autopilot, "--connect", f"udpout:127.0.0.1:{port}", "--lockstep",
                    "--seed", str(seed), "--terrain", str(folder / "dem.tif"),

@@ -3,9 +3,9 @@ companion's MPC) against the `sitl` command in lockstep (seeded), judged on the 
 recorded .tlog (pymavlink): 1.5 m +- 0.15 m above the terrain and 3 m/s +- 10 % on the lanes,
 >= 1 m from the row axes everywhere below canopy top + 1 m, the wrench within its limits, the
 return over the canopy, landed within 0.5 m of home, and more control effort in the turns than
-on the lanes (the paper's Fig. 21). Parcel F (its first two lanes) in still air and in a 2 m/s
-wind, rows at 37 degrees (another map layout) in the wind; PX4's actuator path and
-ArduPilot's attitude path."""
+on the lanes (the paper's Fig. 21). Parcel F (its first three lanes: the return crosses the
+vineyard) in still air and in a 2 m/s wind, rows at 37 degrees (another map layout) in the
+wind; PX4's actuator path, and ArduPilot's attitude path in still air and in the wind."""
 
 from __future__ import annotations
 
@@ -25,11 +25,11 @@ from mission_io import quadrotor as contract
 
 # (map, autopilot, lanes, mean wind m/s, seed)
 CASES = {
-    "parcel_f-px4-still": ("parcel_f", "px4", 2, 0.0, 3),
-    "parcel_f-px4-wind": ("parcel_f", "px4", 2, 2.0, 4),
+    "parcel_f-px4-still": ("parcel_f", "px4", 3, 0.0, 3),
+    "parcel_f-px4-wind": ("parcel_f", "px4", 3, 2.0, 4),
     "angle_37-px4-wind": ("angle_37", "px4", 3, 2.0, 5),
     "angle_37-ardupilot-still": ("angle_37", "ardupilot", 2, 0.0, 6),
-    "parcel_f-ardupilot-wind": ("parcel_f", "ardupilot", 2, 2.0, 7),
+    "parcel_f-ardupilot-wind": ("parcel_f", "ardupilot", 3, 2.0, 7),
 }
 
 
@@ -88,9 +88,13 @@ def _beside_rows(flight: Flight, track: SitlTrack) -> np.ndarray:
 
 def test_a_metre_from_the_row_axes_and_the_return_over_the_canopy(
         flown: tuple[Flight, SitlTrack, CopterFlightMetrics]) -> None:
-    _, _, m = flown
+    flight, _, m = flown
     assert m.min_row_distance_m >= 1.0
     assert m.return_min_clearance_m is not None and m.return_min_clearance_m >= 1.0
+    planned = flight.plan.reference.return_clearance
+    assert planned is not None
+    # an odd number of lanes ends across the block: the return overflies the rows
+    assert planned.rows_overflown >= (1 if len(flight.plan.route.passes) % 2 else 0)
 
 
 def test_thrust_and_torques_within_their_limits(

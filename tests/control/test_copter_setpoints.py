@@ -14,9 +14,11 @@ from companion.control import ControlSettingsError, CopterCommand
 from companion.control.copter_setpoints import (
     IGNORE_BODY_RATES,
     AttitudeTargetSettings,
+    RateBridge,
     ThrustMeaning,
     actuator_control_target,
     attitude_target,
+    attitude_target_via_rates,
     quaternion_from_euler,
     thrust_field,
 )
@@ -119,3 +121,26 @@ def test_climb_rate_thrust_is_arducopters_default_mapping(climb: float,
 def test_bad_attitude_settings_are_settings_errors() -> None:
     with pytest.raises(ControlSettingsError, match="speed_up_m_s"):
         AttitudeTargetSettings(speed_up_m_s=0.0)
+
+
+def test_the_rate_bridge_gives_the_mpcs_torque_through_a_rate_loop() -> None:
+    """The attitude target is the vehicle's own attitude and the rate feed-forward its rate
+    plus J⁻¹τ / K: a rate loop τ = J K (ω_sp − ω) (the SITL's P term) returns τ."""
+    bridge = RateBridge(rate_gain_roll_pitch_1_s=14.0, rate_gain_yaw_1_s=6.0,
+                        inertia_kg_m2=(0.05, 0.06, 0.1))
+    q = quaternion_from_euler(0.02, -0.03, 1.1)
+    rates = (0.1, -0.05, 0.3)
+    command = _command()
+    msg = _wire(attitude_target_via_rates(command, q, rates, 1234, 1, 1, bridge))
+    assert msg.type_mask == 0 and msg.time_boot_ms == 1234
+    assert np.allclose(msg.q, q, atol=1e-7)
+    assert msg.thrust == pytest.approx(command.thrust_n / contract.THRUST_FULL_SCALE_N,
+                                       rel=1e-6)
+    sp = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+    gains = (14.0, 14.0, 6.0)
+    torque = [j * k * (s - w) for j, k, s, w in zip(bridge.inertia_kg_m2, gains, sp, rates,
+                                                     strict=True)]
+    assert np.allclose(torque, [command.roll_torque_nm, command.pitch_torque_nm,
+                                command.yaw_torque_nm], rtol=1e-5)
+    with pytest.raises(ControlSettingsError):
+        RateBridge(rate_gain_yaw_1_s=0.0)
