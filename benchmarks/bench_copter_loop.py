@@ -89,6 +89,8 @@ def fly_once(folder: Path, out: Path, autopilot: str, lanes: int) -> dict[str, A
         "companion_cpu_ms_per_sim_s": round(1e3 * companion_cpu / vehicle_s, 1),
         "sitl_cpu_ms_per_sim_s": round(1e3 * sitl_cpu / vehicle_s, 1),
         "mpc_solver_us": flight.get("solver_us"), "steps": flight.get("steps"),
+        "companion_cpu_commanding_s": flight.get("cpu_commanding_s"),
+        "companion_cpu_per_step_us": flight.get("cpu_per_step_us"),
         "note": "wall includes start-up (imports, map read, planning, the MPC's design) "
                 "and waiting for a core on a shared machine",
     }

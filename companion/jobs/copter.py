@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,6 +112,9 @@ class CopterSteps:
     reference_index: list[int] = field(default_factory=list)
     plans: list[CopterPlanSource] = field(default_factory=list)
     solve_times_s: list[float] = field(default_factory=list)
+    #: this process's CPU time (s) at the first and the last commanded step
+    cpu_first_s: float | None = None
+    cpu_last_s: float | None = None
 
 
 class CopterMpcController:
@@ -139,9 +143,12 @@ class CopterMpcController:
         if self._start_s is None:
             self._start_s = t
             self.mpc.set_trajectory(self.plan.reference.trajectory, start_time_s=t)
+        s = self.steps
+        s.cpu_last_s = time.process_time()
+        if s.cpu_first_s is None:
+            s.cpu_first_s = s.cpu_last_s
         x = state_vector(state)
         command, status = self.mpc.control(x, t)
-        s = self.steps
         s.times_s.append(t)
         s.states.append(x)
         s.inputs.append(command.inputs)

@@ -97,6 +97,8 @@ def _flight_figures(report: CopterReport) -> dict[str, Any]:
     m = flight_metrics(states, inputs, np.array(steps.reference_index), plan.reference,
                        plan.rows, plan.ground, design_copter())
     solve = np.array(steps.solve_times_s) * 1e6
+    cpu = (None if steps.cpu_first_s is None or steps.cpu_last_s is None
+           else steps.cpu_last_s - steps.cpu_first_s)
     return {
         "lanes": len(plan.route.passes), "route_length_m": round(plan.route.length_m, 2),
         "return_height_agl_m": plan.reference.return_height_agl_m,
@@ -117,6 +119,10 @@ def _flight_figures(report: CopterReport) -> dict[str, Any]:
                    "turns_thrust_rate_rms_n_s": round(m.effort_turns.thrust_rate_rms_n_s, 4)},
         "solver_us": {"median": round(float(np.median(solve)), 1),
                       "p99": round(float(np.percentile(solve, 99)), 1)},
+        # the whole process (MAVLink, runner, tlog, MPC) while it commanded, per step
+        "cpu_commanding_s": None if cpu is None else round(cpu, 3),
+        "cpu_per_step_us": None if cpu is None
+        else round(1e6 * cpu / max(1, len(steps.states) - 1), 1),
     }
 
 
