@@ -55,7 +55,7 @@ class Flight:
 
 
 def launch(folder: Path, out: Path, autopilot: str, lanes: int, home: GeoPoint, *,
-           wind_m_s: float = 0.0, seed: int = 3, return_agl_m: float = 3.3
+           wind_m_s: float = 0.0, seed: int = 3, return_agl_m: float = 3.4
            ) -> tuple[int, str, str, float, float]:
     """The companion listening, the SITL (the map's DEM as its terrain, at `home`) sending
     to it in lockstep with `--record` (beside `out`); both to their end. Returns the exit
@@ -94,7 +94,7 @@ def launch(folder: Path, out: Path, autopilot: str, lanes: int, home: GeoPoint, 
 
 
 def fly(folder: Path, out: Path, autopilot: str, lanes: int, *, wind_m_s: float = 0.0,
-        seed: int = 3, return_agl_m: float = 3.3) -> Flight:
+        seed: int = 3, return_agl_m: float = 3.4) -> Flight:
     """`launch` from a home beside the first lane, with the plan the companion flies."""
     profile = CopterProfile(max_lanes=lanes)
     home = home_beside_first_lane(folder, profile)

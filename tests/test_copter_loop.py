@@ -139,7 +139,7 @@ def test_a_return_that_does_not_clear_is_exit_2_before_arming(tmp_path: Path) ->
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("companion run: ")
     assert "the return leg home at 3 m above the terrain passes" in lines[0]
-    assert "it does from 3.2" in lines[0]
+    assert "it does from 3.3" in lines[0]
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert metrics["outcome"] == "aborted" and metrics["states"]["commanded"] == 0
     assert all(change["armed"] is False for change in metrics["mode_changes"])

@@ -25,7 +25,7 @@ from mission_io.geo import GeoPoint
 
 @pytest.fixture(scope="module", params=["parcel_f", "angle_37"])
 def plan(request: pytest.FixtureRequest) -> CopterPlan:
-    return plan_from_first_lane(map_dir(request.param), 3, 3.3)
+    return plan_from_first_lane(map_dir(request.param), 3, 3.4)
 
 
 def test_the_route_starts_at_home_and_keeps_a_metre_from_every_row_axis(plan: CopterPlan
@@ -79,7 +79,7 @@ def test_the_return_is_straight_home_at_its_height_and_lands_there(plan: CopterP
     across = offset[:, 0] * d[1] - offset[:, 1] * d[0]
     assert np.max(np.abs(across)) < 0.05  # one straight line (smoothing aside)
     ground_end = float(plan.ground(np.array([a[0]]), np.array([a[1]]))[0])
-    assert start.height_m - ground_end == pytest.approx(3.3)
+    assert start.height_m - ground_end == pytest.approx(3.4)
     climb = ref.phase_mask(CopterPhase.CLIMB)
     assert np.allclose(pos[climb, :2], pos[climb][0, :2], atol=0.05)  # straight up
     assert np.linalg.norm(pos[-1, :2]) < 1e-3 and abs(pos[-1, 2]) < 0.05  # down at home
@@ -129,7 +129,7 @@ def test_a_return_that_does_not_clear_is_an_error_naming_where() -> None:
     text = str(info.value)
     assert "the return leg home at 3 m above the terrain passes 0." in text
     assert "over the canopy of row" in text and "north " in text and "east " in text
-    assert "it must clear by 1 m (it does from 3.2" in text
+    assert "it must clear by 1 m (it does from 3.3" in text
 
 
 def test_a_home_outside_the_parcel_is_an_error() -> None:

@@ -17,7 +17,7 @@ from companion.jobs import copter_plots
 
 
 def test_the_four_pictures_of_a_flight() -> None:
-    plan = plan_from_first_lane(map_dir("angle_37"), 2, 3.3)
+    plan = plan_from_first_lane(map_dir("angle_37"), 2, 3.4)
     design = design_copter()
     tr = plan.reference.trajectory
     x0 = np.zeros(12)

@@ -17,7 +17,10 @@ occupancy grid, rows and corridors) and the vehicle's home:
   1.5 m above the DEM (the plane's terrain ramp), 3 m/s, a climb to 3 m above the terrain and
   the straight diagonal home, **checked** against the DEM and the canopy (`CopterPlanError`
   naming where it does not clear by 1 m; the height is not raised behind the operator's
-  back), landing at home.
+  back), landing at home. The check takes each canopy as at least as wide as the keep-out
+  from the row axes (`CopterProfile.min_row_distance_m`): wherever the return passes within
+  1 m of an axis it is 1 m over that row's canopy top, so it never comes below canopy top +
+  1 m near a row (on a cross-slope the ground beside a row rises above the ground under it).
 """
 
 from __future__ import annotations
@@ -221,8 +224,12 @@ def plan_copter_flight(folder: str | Path, home: GeoPoint,
         route_ne = np.column_stack([north, east])
         lane_legs = tuple(leg.kind == "lane" for leg in route.legs)
         ground = MapGround(dem, m, frame)
+        # the return is checked over each canopy widened to the keep-out from the axes: within
+        # `min_row_distance_m` of a row's axis it must pass over that row's canopy top
+        keep = route.profile.min_row_distance_m
+        keep_out = [CanopyRow(r.axis_ne_m, r.top_agl_m, max(r.half_width_m, keep)) for r in rows]
         reference = build_copter_reference(route_ne, ground, settings=settings,
-                                           origin_alt_m=home.alt_m, rows=rows,
+                                           origin_alt_m=home.alt_m, rows=keep_out,
                                            lane_legs=lane_legs, raise_return=False)
     except GuidanceError as exc:
         raise CopterPlanError(f"{d}: {exc}") from None
