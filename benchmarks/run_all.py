@@ -18,6 +18,7 @@ from pathlib import Path
 from benchmarks import (
     bench_campaign,
     bench_clock_group,
+    bench_copter_loop,
     bench_copter_mpc,
     bench_coverage,
     bench_estate,
@@ -59,6 +60,8 @@ def main() -> int:
         # the quadrotor's linear MPC: set-up, per-step cost, DAQP next to OSQP, warm and cold
         "copter_mpc": bench_copter_mpc.run(repeats=repeats,
                                            seconds=10.0 if args.quick else 40.0),
+        # the quadrotor's in-row flight, companion and SITL in lockstep: sim-to-wall, CPU
+        "copter_loop": bench_copter_loop.run(1, 1 if args.quick else 3),
         "lockstep": bench_lockstep.run(2.0 if args.quick else 4.0, 1 if args.quick else 3),
         # three SITLs in one clock group and alone: sim/wall ratio, CPU per process
         "clock_group": bench_clock_group.run(3.0 if args.quick else 5.0,
