@@ -6,11 +6,10 @@ body axes x forward, y **left**; yaw rate and steering angles positive counter-c
 (**left**) on both axles. `mission_io.rover4ws` counts steering positive to the right: the
 command message negates it (`companion.control.rover_command`).
 
-Geometry (Mammarella et al., Biosystems Eng. 223 (2022), §1 and Fig. 17): CoG to front axle
-a = 0.75 m (paper); to the rear axle b = 0.75 m and track 1.0 m (the 1.5 x 1.0 m body with its
-wheels at the corners: assumed); wheel radius 0.2 m (not in the paper: 8 rad/s is then 1.6 m/s,
-the value the simulator assumes, restated here because the companion never imports it); limits
-+-23 deg, 2 rad/s steering rate, 8 rad/s wheel speed (paper).
+Geometry: `companion.rover4ws.RoverGeometry`, the one definition the planners use too
+(re-exported here): CoG to front axle a = 0.75 m (paper); to the rear axle b = 0.75 m and track
+1.0 m (assumed); wheel radius 0.2 m (assumed); limits +-23 deg, 2 rad/s steering rate, 8 rad/s
+wheel speed (paper).
 
 Kinematics without slip (every wheel rolls along its heading, every wheel axis through one
 instantaneous centre of rotation, ICR). The axle angles (dF, dR) leave one degree of freedom:
@@ -42,59 +41,14 @@ ICR turns on the spot (rho = 0).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from companion.control.errors import ControlSettingsError
+from companion.rover4ws import RoverGeometry
 
 Quad = tuple[float, float, float, float]
 WHEELS = ("fl", "fr", "rl", "rr")
-
-
-@dataclass(frozen=True)
-class RoverGeometry:
-    """Dimensions and limits of the DiSAFA 4WS rover (module docstring); SI units."""
-
-    front_axle_m: float = 0.75
-    rear_axle_m: float = 0.75
-    track_m: float = 1.0
-    wheel_radius_m: float = 0.2
-    max_steer_rad: float = math.radians(23.0)
-    max_steer_rate_rad_s: float = 2.0
-    max_wheel_speed_rad_s: float = 8.0
-
-    def __post_init__(self) -> None:
-        for name in ("track_m", "wheel_radius_m", "max_steer_rad", "max_steer_rate_rad_s",
-                     "max_wheel_speed_rad_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ControlSettingsError(f"RoverGeometry.{name} must be finite and > 0, "
-                                           f"got {value!r}")
-        for name in ("front_axle_m", "rear_axle_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ControlSettingsError(f"RoverGeometry.{name} must be finite and >= 0, "
-                                           f"got {value!r}")
-        if self.wheelbase_m <= 0.0:
-            raise ControlSettingsError("RoverGeometry: front_axle_m + rear_axle_m must be > 0")
-        if self.max_steer_rad >= math.pi / 2.0:
-            raise ControlSettingsError("RoverGeometry.max_steer_rad must be below 90 deg")
-
-    @property
-    def wheelbase_m(self) -> float:
-        return self.front_axle_m + self.rear_axle_m
-
-    @property
-    def max_rim_speed_m_s(self) -> float:
-        """A wheel's ground speed at the wheel speed limit (8 rad/s x 0.2 m = 1.6 m/s)."""
-        return self.max_wheel_speed_rad_s * self.wheel_radius_m
-
-    def wheel_positions_m(self) -> tuple[tuple[float, float], ...]:
-        """Body-frame wheel centres (x forward, y left) in the order fl, fr, rl, rr."""
-        a, b, h = self.front_axle_m, self.rear_axle_m, 0.5 * self.track_m
-        return ((a, h), (a, -h), (-b, h), (-b, -h))
 
 
 class AxleMotion(NamedTuple):
@@ -157,11 +111,12 @@ def axle_curvature_1_m(delta_front_rad: float, delta_rear_rad: float,
 
 def icr_m(delta_front_rad: float, delta_rear_rad: float,
           geometry: RoverGeometry) -> tuple[float, float] | None:
-    """The ICR in body axes (x forward, y left), or None when the axles are parallel."""
+    """The ICR in body axes (x forward, y left), or None when the axles are parallel (or so
+    nearly that the ICR lies beyond 1e12 wheelbases, where its coordinates would overflow)."""
     tf, tr = math.tan(delta_front_rad), math.tan(delta_rear_rad)
-    if tf == tr:
-        return None
     a, b = geometry.front_axle_m, geometry.rear_axle_m
+    if abs(tf - tr) <= 1e-12 * (a + b):
+        return None
     y = (a + b) / (tf - tr)
     return (-(a * tr + b * tf) / (tf - tr), y)
 

@@ -9,7 +9,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.control.errors import ControlSettingsError
 from companion.control.rover_geometry import (
     RoverGeometry,
     axle_angles,
@@ -19,6 +18,8 @@ from companion.control.rover_geometry import (
     icr_rim_speeds_m_s,
     wheel_slip,
 )
+from companion.planning.vehicle import RoverGeometry as PlanningGeometry
+from companion.rover4ws import RoverGeometryError
 from sitl.plants.rover4ws import Rover4wsParams, ackermann_wheel_angles, icr_wheel_speeds
 
 G = RoverGeometry()
@@ -137,9 +138,17 @@ def test_fitted_twist_is_exact_for_wheels_that_agree(df: float, dr: float, v: fl
 
 
 def test_bad_geometry_is_refused() -> None:
-    with pytest.raises(ControlSettingsError, match="track_m"):
+    with pytest.raises(RoverGeometryError, match="track_m"):
         RoverGeometry(track_m=0.0)
-    with pytest.raises(ControlSettingsError, match="max_steer_rad"):
+    with pytest.raises(RoverGeometryError, match="max_steer_rad"):
         RoverGeometry(max_steer_rad=math.pi / 2)
-    with pytest.raises(ControlSettingsError, match="front_axle_m"):
+    with pytest.raises(RoverGeometryError, match="front_axle_m"):
         RoverGeometry(front_axle_m=math.nan)
+    with pytest.raises(ValueError, match="footprint_discs"):  # the family subclasses it
+        RoverGeometry(footprint_discs=0)
+
+
+def test_the_planner_and_the_controller_share_one_geometry() -> None:
+    assert PlanningGeometry is RoverGeometry
+    # both axles at full lock, counter-phase: L / (2 tan 23 deg) = 1.77 m (a = b)
+    assert G.min_turn_radius_m == pytest.approx(1.5 / (2.0 * math.tan(LIM)))
