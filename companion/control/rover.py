@@ -9,8 +9,8 @@ Per step:
 
 1. the closest point of the reference (`rover_reference.ReferenceTracker`: monotone, piece by
    piece), the lateral and heading errors there;
-2. the steering law (`rover_steering`, Eq. 24-26 with the reference as feed-forward, limits,
-   rate limit);
+2. the steering law (`rover_steering`, Eq. 24-26 with the reference as feed-forward and the
+   world-frame lateral integral, limits, rate limit);
 3. the desired CoG speed: the reference's |v| at the closest point (read `speed_preview_s`
    ahead, the wheel motors' lag) in the piece's direction,
    at least `creep_speed_m_s` so that the end of a piece whose speed ramps to 0 is reached;
@@ -41,6 +41,9 @@ from companion.control.rover_geometry import RoverGeometry, axle_curvature_1_m
 from companion.control.rover_reference import Projection, ReferenceTracker, RoverReference
 from companion.control.rover_steering import SteeringAllocator, SteeringGains, steering_law
 from companion.control.rover_wheels import WheelQpSettings, WheelSpeedQp, WheelSpeeds
+
+#: the lateral integral integrates only above this speed (rover_steering docstring)
+_INTEGRATE_ABOVE_M_S = 0.05
 
 
 class RoverState(NamedTuple):
@@ -119,6 +122,7 @@ class RoverStatus(NamedTuple):
     speed_error_m_s: float  # measured - the wheels' speed
     yaw_rate_error_rad_s: float  # measured - what the wheels give on the measured steering
     done: bool
+    sideslip_integral_rad: float = 0.0  # gamma_I, the integral's part of gamma_c
 
     @property
     def lateral_error_m(self) -> float:
@@ -162,6 +166,7 @@ class RoverController:
         self._t_prev: float | None = None
         self._settling = True
         self._done = False
+        self._integral = [0.0, 0.0]  # p, world frame (rover_steering docstring)
 
     def step(self, state: RoverState) -> tuple[RoverCommand, RoverStatus]:
         """The command for this state. A non-finite time, pose, speed or yaw rate is a
@@ -203,8 +208,13 @@ class RoverController:
         # at rest there, not overshot
         _, _, ref_speed = self._tracker.feed_forward(proj.s_m + proj.speed_m_s
                                                      * s.speed_preview_s)
-        gamma, kappa = steering_law(proj.lateral_error_m, proj.heading_error_rad, ff_sideslip,
-                                    ff_curvature, proj.direction, s.gains)
+        # the lateral integral (rover_steering docstring): gamma_I = sigma n(theta) . p
+        nx, ny = -math.sin(state.theta_rad), math.cos(state.theta_rad)
+        p = self._integral
+        sigma = proj.direction
+        gamma_i = sigma * (nx * p[0] + ny * p[1])
+        gamma, kappa = steering_law(proj.lateral_error_m, proj.heading_error_rad,
+                                    ff_sideslip + gamma_i, ff_curvature, sigma, s.gains)
         # arrived: the steering holds (no rate-limit room) while the wheels stop
         steer = self._steering.step(ff_sideslip, gamma, kappa, 0.0 if self._done else dt)
 
@@ -223,11 +233,23 @@ class RoverController:
                     speed, waiting = 0.0, True
                 else:
                     self._settling = False
+        ki = s.gains.lateral_integral_1_m2
+        if ki > 0.0 and not (waiting or self._done or steer.saturated) and abs(
+                state.speed_m_s) > _INTEGRATE_ABOVE_M_S:
+            k = -ki * sigma * proj.lateral_error_m * abs(state.speed_m_s) * dt
+            p[0] += k * nx
+            p[1] += k * ny
+            norm = math.hypot(p[0], p[1])
+            if norm > s.gains.integral_limit_rad:
+                scale = s.gains.integral_limit_rad / norm
+                p[0] *= scale
+                p[1] *= scale
         yaw_rate = axle_curvature_1_m(steer.delta_front_rad, steer.delta_rear_rad, g) * speed
         wheels = self._wheels.solve(meas_f, meas_r, speed, yaw_rate)
         status = RoverStatus(
             state.time_s, proj, gamma, kappa, steer.saturated, steer.rate_limited, waiting,
             speed, yaw_rate, wheels, state.speed_m_s - wheels.speed_m_s,
-            state.yaw_rate_rad_s - wheels.curvature_1_m * wheels.speed_m_s, self._done)
+            state.yaw_rate_rad_s - wheels.curvature_1_m * wheels.speed_m_s, self._done,
+            gamma_i)
         return (RoverCommand(steer.delta_front_rad, steer.delta_rear_rad,
                              wheels.wheel_speeds_rad_s), status)

@@ -14,7 +14,11 @@ simpler: massless, quasi-static. Each step of `dt_s`:
    velocity equations at their Ackermann headings (`rover_geometry.fitted_twist`: linear tyres,
    equal loads, no inertia), so wheels that disagree slip and the body moves as the force
    balance says; wheels that agree give the exact no-slip motion;
-4. pose: along the arc of constant twist over the step (the exact SE(2) exponential).
+4. a cross-slope (`crab_per_gradient`, a world-frame 2-vector g): the body also slides
+   sideways (body left) at |V| n(theta) . g, n the body's left normal — the crab a slope's side
+   force leaves the tyres at (their slip angle, proportional to the slope's component across
+   the body: a 24 % cross-slope is ~0.04 rad on the simulator's soft tyres);
+5. pose: along the arc of constant twist over the step (the exact SE(2) exponential).
 
 State and signs as the controller's (`rover_geometry`: x east, y north, theta counter-clockwise,
 body y left, steering + left).
@@ -48,9 +52,13 @@ class KinematicRoverParams:
     #: the across-wheel equations' weight against the along-wheel ones (cornering over
     #: longitudinal slip stiffness; the simulator's soft off-road tyre: 6 / 8)
     lateral_weight: float = 0.75
+    #: world-frame crab per unit speed (rad) at heading theta: n(theta) . crab_per_gradient
+    crab_per_gradient: tuple[float, float] = (0.0, 0.0)
     dt_s: float = 0.01
 
     def __post_init__(self) -> None:
+        if not all(math.isfinite(v) for v in self.crab_per_gradient):
+            raise ControlSettingsError("KinematicRoverParams.crab_per_gradient must be finite")
         for name in ("steering_time_constant_s", "motor_time_constant_s", "lateral_weight",
                      "dt_s"):
             value = getattr(self, name)
@@ -122,6 +130,10 @@ class KinematicRover:
         rims = turning * g.wheel_radius_m * np.array(p.wheel_radius_scale)
         vx, vy, r = fitted_twist(df, dr, rims, g, p.lateral_weight)
         slip = wheel_slip(vx, vy, r, df, dr, rims, g)
+        gx, gy = p.crab_per_gradient
+        if gx or gy:
+            vy += math.hypot(vx, vy) * (-math.sin(state.theta_rad) * gx
+                                        + math.cos(state.theta_rad) * gy)
         # exact SE(2) exponential of the constant twist over dt
         half = 0.5 * r * dt
         chord = dt * (1.0 - half * half / 6.0) if abs(half) < 1e-4 else dt * math.sin(half) / half

@@ -31,6 +31,23 @@ At 1.2 m/s, the lane speed, zeta = 0.96 (heading) and 1.2 (lateral). A steady ya
 r_d (e.g. wheels of different radii) leaves theta_e = r_d / (|V| K_theta) and d_e = theta_e / K_s:
 with 2 % radius errors, ~5 mrad and ~5 mm.
 
+A steady *lateral* disturbance is another matter: on a cross-slope the tyres need a slip angle
+alpha to hold the body against gravity's side component (F = m g sin phi cos phi; Rajamani,
+"Vehicle Dynamics and Control", 2nd ed. 2012, §2.3: F_y = C_alpha alpha), and the proportional
+law stands off by d_e = alpha / K_s. Measured on the simulator's Parcel F, whose rows run along
+a 24 % cross-slope: 3.8 cm, all along every lane; in a 1.8 m row spacing (~1.1 m free for the
+1.0 m rover) enough to touch the canopy. Hence an integral term, ours like the feed-forward
+(`lateral_integral_1_m2`, K_i): gamma_c gains gamma_I = sigma n(theta) . p, where n(theta) is
+the body's left normal in the world and p a world-frame 2-vector integrated as
+p <- p - K_i sigma d_e n(theta) ds, so that d(gamma_I)/ds = -K_i d_e. A gradient-driven crab is
+linear in n(theta) . grad(h), so p holds it in the world: after a U-turn (heading + pi) the
+crab needed flips sign and gamma_I with it, where a scalar integral would start the next lane
+off by twice the offset. With the integral the lateral mode is d_e'' + K_s d_e' + K_i d_e = 0
+per metre: K_i = K_s^2 / 4 = 0.25/m^2 makes it critically damped (a double root at 0.5/m).
+Anti-windup: |p| <= `integral_limit_rad` (0.1 rad, the slip angle of a ~60 % cross-slope here),
+and no integration while the steering box cuts, while the rover waits for its steering, or
+below 5 cm/s.
+
 Limits (the DiSAFA's +-23 deg and 2 rad/s): the heading loop has priority over the lateral
 one. The axle angles of (gamma_ref, kappa_c) are clipped into the +-23 deg box first; the lateral
 correction is then added as far as the box allows (the largest lambda in [0, 1] with
@@ -51,14 +68,19 @@ from companion.control.rover_geometry import RoverGeometry, axle_tangents
 @dataclass(frozen=True)
 class SteeringGains:
     """K_s (rad of CoG sideslip per metre of lateral error), K_theta (1/m of curvature per
-    rad of heading error), and the feed-forward preview (module docstring)."""
+    rad of heading error), the feed-forward preview, and the lateral integral K_i (rad of
+    sideslip per metre of lateral error per metre travelled) with its limit (module
+    docstring; 0 switches the integral off: the paper's proportional law)."""
 
     lateral_gain_rad_m: float = 1.0
     heading_gain_1_m: float = 1.5
     preview_s: float = 0.1
+    lateral_integral_1_m2: float = 0.25
+    integral_limit_rad: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("lateral_gain_rad_m", "heading_gain_1_m", "preview_s"):
+        for name in ("lateral_gain_rad_m", "heading_gain_1_m", "preview_s",
+                     "lateral_integral_1_m2", "integral_limit_rad"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ControlSettingsError(f"SteeringGains.{name} must be finite and >= 0, "

@@ -26,6 +26,7 @@ from companion.control.rover_closed_loop import (
 from companion.control.rover_command import RoverCommand
 from companion.control.rover_geometry import RoverGeometry
 from companion.control.rover_plant import KinematicRover, KinematicRoverParams, KinematicRoverState
+from companion.control.rover_steering import SteeringGains
 from companion.control.rover_wheels import WheelQpSettings
 
 G = RoverGeometry()
@@ -185,14 +186,51 @@ def test_slip_within_eps_except_while_steering_and_far_below_equal_speeds() -> N
 
 
 def test_the_settings_reach_the_controller() -> None:
-    """A gentler lateral gain converges more slowly: the settings are the ones used."""
+    """A gentler lateral gain converges more slowly: the settings are the ones used (the
+    proportional law alone, the lateral integral off)."""
     ref = reference_from_sections(lane(12.0, 1.0))
     errors = []
     for k_s in (1.0, 0.3):
         from companion.control.rover_steering import SteeringGains
 
         ctl = RoverController(ref, RoverControllerSettings(gains=SteeringGains(
-            lateral_gain_rad_m=k_s)))
+            lateral_gain_rad_m=k_s, lateral_integral_1_m2=0.0)))
         track = drive(ctl, KinematicRover(), KinematicRoverState(y_m=0.2), 20.0)
         errors.append(abs(track.y_m[(track.x_m >= 3.0).argmax()]))
     assert errors[0] < 0.5 * errors[1]
+
+
+def _cross_slope_u_turn(integral_1_m2: float) -> tuple[RoverTrack, float]:
+    """Two 15 m lanes and a 2.5 m U-turn on a cross-slope that leaves the tyres a 0.04 rad
+    crab (the simulator's Parcel F: its rows along a 24 % slope): the body slides towards -y
+    in the world whichever way it heads."""
+    lane_m, radius_m = 15.0, 2.5
+    ref = reference_from_sections(headland_u_turn(radius_m, lane_m))
+    gains = SteeringGains(lateral_integral_1_m2=integral_1_m2)
+    plant = KinematicRover(KinematicRoverParams(crab_per_gradient=(0.0, -0.04)))
+    ctl = RoverController(ref, RoverControllerSettings(gains=gains))
+    return drive(ctl, plant, KinematicRoverState(), 90.0, PERIOD), lane_m
+
+
+def test_a_cross_slope_is_held_by_the_world_frame_integral() -> None:
+    """Proportional only, the crab leaves the lanes ~alpha / K_s = 4 cm off (the side the slope
+    pushes, on both lanes) and the turn 5 cm; with the lateral integral the first lane is within
+    6 mm once 8 m are driven, the turn within 1.5 cm, and the second lane — heading the other
+    way, where the crab flips sign in the body — within 1.5 cm from its start and 5 mm over its
+    last 7 m (a scalar integral would start it off by twice the offset)."""
+    prop, lane_m = _cross_slope_u_turn(0.0)
+    assert prop.done
+    first = (prop.x_m > 6.0) & (prop.x_m < lane_m) & (prop.y_m < 2.5)
+    second = (prop.x_m < lane_m - 6.0) & (prop.y_m > 2.5)
+    assert np.median(prop.y_m[first]) == pytest.approx(-0.04, abs=0.01)
+    assert np.median(prop.y_m[second] - 5.0) == pytest.approx(-0.04, abs=0.01)
+    track, _ = _cross_slope_u_turn(0.25)
+    assert track.done
+    _assert_steering_within_limits(track)
+    on_first = (track.x_m > 8.0) & (track.x_m < lane_m) & (track.y_m < 2.5)
+    on_second = (track.x_m < lane_m) & (track.y_m > 2.5)
+    late_second = on_second & (track.x_m < lane_m - 8.0)
+    assert np.abs(track.y_m[on_first]).max() < 0.006
+    assert _u_turn_error(track, lane_m, 2.5)[track.x_m > lane_m].max() < 0.015
+    assert np.abs(track.y_m[on_second] - 5.0).max() < 0.015
+    assert np.abs(track.y_m[late_second] - 5.0).max() < 0.005

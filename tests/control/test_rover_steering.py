@@ -90,7 +90,9 @@ def test_lateral_error_decays_at_k_s_per_metre_without_turning(direction: int) -
     heading on the path decays as exp(-K_s s) over the distance s travelled — by crabbing,
     without a heading error — forwards and in reverse. Near-ideal actuators, 0.6 m/s."""
     ref = reference_from_sections([Section(8.0, 0.0, 0.6, direction)], accel_m_s2=5.0)
-    ctl = RoverController(ref, RoverControllerSettings(gains=SteeringGains(preview_s=0.0)))
+    # the proportional law alone (the integral off): its first-order lateral mode
+    ctl = RoverController(ref, RoverControllerSettings(gains=SteeringGains(
+        preview_s=0.0, lateral_integral_1_m2=0.0)))
     plant = KinematicRover(KinematicRoverParams(steering_time_constant_s=1e-3,
                                                 motor_time_constant_s=1e-3))
     d0 = 0.05
