@@ -13,6 +13,11 @@ to the air); `inputs` are (throttle, elevator_rad, aileron_rad). The rover::
     rover = RoverController(RoverReference.from_arrays(t, x, y, theta, v, curvature))
     command, status = rover.step(RoverState(time_s, x, y, theta, v, yaw_rate, d_f, d_r))
     message = actuator_control_target(command, time_usec)
+
+The quadrotor's linear MPC on its own CasADi model (`docs/control_copter.md`)::
+
+    controller = CopterController.build(trajectory=reference.trajectory)
+    command, status = controller.control(state, time_s)   # state: `quadrotor` 12-vector
 """
 
 from companion.control.controller import (
@@ -21,6 +26,16 @@ from companion.control.controller import (
     FlyingWingController,
     ReferenceShaping,
     wrap_angle,
+)
+from companion.control.copter_mpc import (
+    CopterCommand,
+    CopterConstraintSettings,
+    CopterController,
+    CopterDesign,
+    CopterMpcSettings,
+    CopterPlanSource,
+    CopterStatus,
+    design_copter,
 )
 from companion.control.design import (
     ConstraintSettings,
@@ -42,6 +57,7 @@ from companion.control.errors import (
 from companion.control.flying_wing import FlyingWingParams, FlyingWingPlant, air_relative
 from companion.control.mpc import PlanSource, SubsystemStatus
 from companion.control.qp import QpStatus
+from companion.control.quadrotor import QuadrotorParams, QuadrotorPlant
 from companion.control.rover import (
     RoverController,
     RoverControllerSettings,
@@ -53,6 +69,7 @@ from companion.control.rover_geometry import RoverGeometry
 from companion.control.rover_reference import RoverReference
 from companion.control.rover_steering import SteeringGains
 from companion.control.rover_wheels import WheelMode, WheelQpSettings, WheelSpeedQp
+from companion.control.trajectory import FlatTrajectory
 
 __all__ = [
     "ConstraintSettings",
@@ -61,7 +78,15 @@ __all__ = [
     "ControlStatus",
     "ControllerDesign",
     "ControllerSettings",
+    "CopterCommand",
+    "CopterConstraintSettings",
+    "CopterController",
+    "CopterDesign",
+    "CopterMpcSettings",
+    "CopterPlanSource",
+    "CopterStatus",
     "EmptySetError",
+    "FlatTrajectory",
     "FlightReference",
     "FlyingWingController",
     "FlyingWingParams",
@@ -71,6 +96,8 @@ __all__ = [
     "ModelDesignSettings",
     "PlanSource",
     "QpStatus",
+    "QuadrotorParams",
+    "QuadrotorPlant",
     "ReferenceShaping",
     "RoverCommand",
     "RoverController",
@@ -89,6 +116,7 @@ __all__ = [
     "actuator_control_target",
     "air_relative",
     "design_controller",
+    "design_copter",
     "design_model",
     "wrap_angle",
 ]

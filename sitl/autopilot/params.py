@@ -53,6 +53,12 @@ class ParamSpec:
 
 P = ParamSpec
 
+# The SITL's plant variation, both flavours (sitl.plants.variation; applied at once, in flight too)
+_SIM_VARIATION = (
+    P("SIM_MASS_SCALE", 1.0),  # the plant's mass and inertia x this
+    P("SIM_AERO_SCALE", 1.0),  # its aerodynamics (copter: drag; rover: tyre stiffness) x this
+)
+
 # --- ArduPilot -------------------------------------------------------------------------------
 _AP_COMMON = (
     P("SYSID_THISMAV", 1, INT16),
@@ -76,6 +82,7 @@ _AP_COMMON = (
     P("GUID_TIMEOUT", 3.0),  # s a GUIDED velocity/attitude/actuator setpoint stays valid
     P("SIM_BATT_CAP_AH", 5.0),  # the simulated battery's real capacity
     P("SIM_SPEEDUP", 1.0),  # the clock's speed-up, read and set at run time (not in lockstep)
+    *_SIM_VARIATION,
 )
 _AP_PLANE = (
     P("AIRSPEED_CRUISE", 12.0),  # m/s (MH900 cruise, docs/paper.md)
@@ -87,11 +94,13 @@ _AP_PLANE = (
     P("RTL_RADIUS", 0.0),  # 0 = WP_LOITER_RAD
     P("ALT_HOLD_RTL", 5000, INT32),  # cm above home; -1 = current
     P("TKOFF_ALT", 30.0),  # m above home
+    P("TKOFF_LVL_PITCH", 15.0),  # deg, the least pitch of the climb-out (NAV_TAKEOFF param1)
     P("LIM_ROLL_CD", 4500, INT16),
     P("NAVL1_PERIOD", 17.0),
     P("FS_LONG_ACTN", 1, INT8),  # RC loss: 1 RTL
     P("FS_LONG_TIMEOUT", 5.0),
-    P("LAND_FLARE_ALT", 3.0),
+    P("LAND_FLARE_ALT", 3.0),  # m above the land point: the flare starts (or, earlier,
+    P("LAND_FLARE_SEC", 2.0),  # this long before touching down at the approach's sink rate)
 )
 _AP_COPTER = (
     P("WPNAV_SPEED", 500.0),  # cm/s
@@ -145,6 +154,7 @@ _PX4_COMMON = (
     P("GF_MAX_HOR_DIST", 0.0),  # m from home; 0 = off
     P("GF_MAX_VER_DIST", 0.0),
     P("SIM_BATT_CAP_AH", 5.0),
+    *_SIM_VARIATION,
 )
 _PX4_PLANE = (
     P("FW_AIRSPD_TRIM", 12.0),
@@ -152,6 +162,7 @@ _PX4_PLANE = (
     P("FW_AIRSPD_MAX", 18.0),
     P("FW_R_LIM", 45.0),
     P("FW_THR_TRIM", 0.69),
+    P("FW_TKO_PITCH_MIN", 10.0),  # deg, the least pitch of the climb-out
 )
 _PX4_COPTER = (
     P("MPC_XY_CRUISE", 5.0),
