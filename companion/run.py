@@ -1,8 +1,8 @@
 """`companion run`: connect to one vehicle, run its job, leave it in the autopilot's hands.
 
     companion run --vehicle plane|copter|rover4ws --connect URL [--mission FILE] [--map DIR]
-                  [--terrain FILE|parcel-f] [--controller NAME] [--out DIR]
-                  [--timeout S] [--max-time-s S]
+                  [--route DIR] [--lanes N] [--seed N] [--terrain FILE|parcel-f]
+                  [--controller NAME] [--out DIR] [--timeout S] [--max-time-s S]
 
 Exit status: 0 when the job is done and the vehicle is back in the autopilot's hands; 1 when
 it was aborted (the reason in one line on stderr); 2 for bad input (one line, no traceback).
@@ -11,13 +11,25 @@ Jobs built so far: ``--vehicle copter --mission FILE`` uploads the mission, arms
 the autopilot's mission mode (AUTO / AUTO.MISSION) and waits for its end (the last item
 reached; landed and disarmed when it ends in a landing). Throughout, the offboard runner
 answers every state stamp-only, so a lockstep SITL stays in lockstep from take-off to landing.
-The plane's job (terrain-following survey with the tube MPC) and the rover's are not built
-yet: asked for, `companion run` says so and exits 2.
+
+``--vehicle rover4ws --map DIR [--route DIR]`` plans the rover's route through the map from
+wherever the rover stands (or drives the `companion plan` folder `--route`, which must start
+there), uploads its route.waypoints mission, drives it offboard — per-axle steering and
+per-wheel speeds in SET_ACTUATOR_CONTROL_TARGET, the paper's steering law and wheel-speed QP —
+and hands it back to HOLD (`companion.jobs.rover`); done (exit 0) when every lane of the
+route was driven.
+``--lanes N`` drives only the route's first N lanes; ``--controller equal-wheels`` drives every
+wheel at the CoG speed instead of the QP's (the baseline it is compared with); ``--seed`` is the
+planner's. The plane's job (terrain-following survey with the tube MPC) is not built yet:
+asked for, `companion run` says so and exits 2.
 
 `--out DIR` gets `run.tlog` (every message sent and received, as MAVExplorer and Mission
-Planner read it), `telemetry.csv` (the state stream: one row per ODOMETRY) and `metrics.json`
-(outcome, durations, states answered and missed, mode changes); each is written beside its
-name and renamed into place when the run ends, so no half-written file is left behind.
+Planner read it), `telemetry.csv` (the state stream: one row per ODOMETRY; the rover's: one
+row per control step, `companion.jobs.rover_outputs`) and `metrics.json` (outcome, durations,
+states answered and missed, mode changes; the rover's cross-track errors, clearances, slip,
+steering, solve times), and for the rover its pictures (track.png, states.png, steering.png,
+wheels.png) and, when it planned, the route folder route/; each is written beside its name and
+renamed into place when the run ends, so no half-written file is left behind.
 """
 
 from __future__ import annotations
@@ -39,9 +51,22 @@ from typing import IO, Any
 
 from companion.errors import CompanionError, VehicleError
 from companion.jobs.mission import MissionJobError, MissionReport, fly_mission
-from companion.services.offboard import JobOutcome, OffboardRunner
+from companion.jobs.rover import (
+    RoverJobError,
+    RoverJobSettings,
+    RoverReport,
+    RoverRouteMismatch,
+    drive_route,
+)
+from companion.jobs.rover_metrics import map_track, rover_metrics
+from companion.jobs.rover_outputs import telemetry_csv
+from companion.jobs.rover_plots import pictures
+from companion.jobs.rover_route import RouteFileError, RoverRoute
+from companion.planning.errors import PlanningError
+from companion.planning.mapdata import VineyardMap, load_map
+from companion.services.offboard import JobOutcome, OffboardRunner, RunnerSettings
 from companion.vehicle import Vehicle, VehicleSettings, open_vehicle
-from mission_io.atomic import write_text_atomic
+from mission_io.atomic import write_bytes_atomic, write_text_atomic
 from mission_io.errors import LinkError, MissionIoError, ProtocolError
 from mission_io.files import read_mission
 from mission_io.link import Link, parse_url
@@ -52,8 +77,9 @@ Message = Any
 _NOT_BUILT = {
     "plane": "the plane's job (the terrain-following survey with the tube MPC, issue 8 §4) "
              "is not built yet",
-    "rover4ws": "the rover's job (row following, its own issue) is not built yet",
 }
+#: --controller for the rover: its wheel speeds (companion.jobs.rover_link.WHEEL_MODES)
+ROVER_CONTROLLERS = {"wheel-qp": "qp", "equal-wheels": "equal"}
 _CSV_COLUMNS = ("time_s", "north_m", "east_m", "down_m", "qw", "qx", "qy", "qz", "vx_m_s",
                 "vy_m_s", "vz_m_s", "rollspeed_rad_s", "pitchspeed_rad_s", "yawspeed_rad_s",
                 "mode", "armed")
@@ -72,8 +98,15 @@ def add_run_command(subparsers: Any) -> argparse.ArgumentParser:
                         help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:, serial, udp:// ...")
     parser.add_argument("--mission", metavar="FILE", help=".waypoints or .plan")
     parser.add_argument("--map", metavar="DIR", help="a `companion map build` directory")
+    parser.add_argument("--route", metavar="DIR", help="rover: a `companion plan` folder to "
+                        "drive (default: plan from where the rover stands)")
+    parser.add_argument("--lanes", type=int, metavar="N",
+                        help="rover: drive only the route's first N lanes")
+    parser.add_argument("--seed", type=int, default=1, metavar="N",
+                        help="rover: the planner's random seed (default 1)")
     parser.add_argument("--terrain", metavar="FILE", help="GeoTIFF DEM, or 'parcel-f'")
-    parser.add_argument("--controller", metavar="NAME", help="the offboard controller")
+    parser.add_argument("--controller", metavar="NAME", help="the offboard controller (rover: "
+                        "wheel-qp, the default, or equal-wheels)")
     parser.add_argument("--out", metavar="DIR", help="where run.tlog, telemetry.csv and "
                         "metrics.json go")
     parser.add_argument("--timeout", type=float, default=10.0, dest="timeout_s", metavar="S",
@@ -89,11 +122,74 @@ class _Inputs:
     vehicle: VehicleKind
     url: str
     mission_path: str
-    mission: Mission
+    mission: Mission | None
     out: Path | None
     timeout_s: float
     max_time_s: float
     warnings: tuple[str, ...]
+    rover: _RoverInputs | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class _RoverInputs:
+    map: VineyardMap
+    route: RoverRoute | None
+    settings: RoverJobSettings
+
+
+def _common(args: argparse.Namespace) -> Path | None:
+    try:
+        parse_url(args.connect)
+    except LinkError as exc:
+        raise RunInputError(f"--connect: {exc}") from None
+    for name, value in (("--timeout", args.timeout_s), ("--max-time-s", args.max_time_s)):
+        if not (math.isfinite(value) and value > 0):
+            raise RunInputError(f"{name} must be a number > 0, not {value!r}")
+    out = None
+    if args.out is not None:
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise RunInputError(f"--out {args.out}: exists and is not a directory")
+    return out
+
+
+def _rover_inputs(args: argparse.Namespace) -> _Inputs:
+    """The rover's job: --map (and --route) read and checked before connecting."""
+    out = _common(args)
+    if args.mission is not None:
+        raise RunInputError("--mission: the rover's job drives a route through --map (planned "
+                            "from where it stands, or --route DIR), not a mission file")
+    if args.map is None:
+        raise RunInputError("--vehicle rover4ws needs --map DIR (a `companion map build` "
+                            "folder)")
+    controller = args.controller or "wheel-qp"
+    if controller not in ROVER_CONTROLLERS:
+        raise RunInputError(f"--controller {controller}: the rover's are "
+                            f"{', '.join(ROVER_CONTROLLERS)}")
+    if args.lanes is not None and args.lanes < 1:
+        raise RunInputError(f"--lanes must be >= 1, not {args.lanes}")
+    warnings = []
+    if args.terrain is not None:
+        warnings.append("--terrain is not used by the rover's job (the map is its ground)")
+    vmap = load_map(args.map)  # MapFolderError: path: what
+    if vmap.crs is None:
+        raise RunInputError(f"--map {args.map}: the map has no CRS (local metres): the "
+                            "rover's position cannot be put on it")
+    route = RoverRoute.load(args.route) if args.route is not None else None
+    if route is not None and route.crs != vmap.crs:
+        raise RunInputError(f"--route {args.route}: its CRS {route.crs.to_string()} is not "
+                            f"the map's ({vmap.crs.to_string()})")
+    if route is not None and args.lanes is not None and args.lanes > len(route.lanes):
+        raise RunInputError(f"--lanes {args.lanes}: the route has {len(route.lanes)} lanes")
+    mission = None
+    if route is not None:  # its mission goes to the autopilot too (MissionIoError: file:line)
+        folder = Path(args.route)
+        mission = read_mission(folder / "route.waypoints" if folder.is_dir()
+                               else folder.with_name("route.waypoints"))
+    settings = RoverJobSettings(wheels=ROVER_CONTROLLERS[controller], seed=args.seed,
+                                lanes=args.lanes)
+    return _Inputs(VehicleKind.ROVER4WS, args.connect, "", mission, out, args.timeout_s,
+                   args.max_time_s, tuple(warnings), _RoverInputs(vmap, route, settings))
 
 
 def _inputs(args: argparse.Namespace) -> _Inputs:
@@ -101,10 +197,15 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
     which names the line) for the first problem."""
     if args.vehicle in _NOT_BUILT:
         raise RunInputError(f"--vehicle {args.vehicle}: {_NOT_BUILT[args.vehicle]}")
+    if args.vehicle == VehicleKind.ROVER4WS.value:
+        return _rover_inputs(args)
     try:
         parse_url(args.connect)
     except LinkError as exc:
         raise RunInputError(f"--connect: {exc}") from None
+    for name, value in (("--route", args.route), ("--lanes", args.lanes)):
+        if value is not None:
+            raise RunInputError(f"{name} is the rover's (--vehicle rover4ws)")
     if args.controller is not None:
         raise RunInputError(f"--controller {args.controller}: the copter's job flies the "
                             "autopilot's own mission; no offboard controller is built for "
@@ -138,9 +239,11 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
 
 class _Outputs:
     """run.tlog, telemetry.csv and metrics.json in `out` (or nothing, without --out); each
-    written under a temporary name and renamed into place by `finish`."""
+    written under a temporary name and renamed into place by `finish`. The ODOMETRY stream is
+    written as it comes (`stream_csv`); a job that records its own steps (the rover's) puts its
+    telemetry.csv and other files in `files` instead, and a planned route in `route_plan`."""
 
-    def __init__(self, out: Path | None) -> None:
+    def __init__(self, out: Path | None, stream_csv: bool = True) -> None:
         self.out = out
         self._token = secrets.token_hex(4)
         self.tlog_part: Path | None = None
@@ -148,18 +251,22 @@ class _Outputs:
         self._csv_file: IO[str] | None = None
         self._csv: Any = None
         self.vehicle: Vehicle | None = None
+        self.files: dict[str, bytes] = {}
+        self.route_plan: Any = None
         if out is None:
             return
         try:
             out.mkdir(parents=True, exist_ok=True)
             self.tlog_part = out / f".run.tlog.{self._token}.part"
-            self._csv_part = out / f".telemetry.csv.{self._token}.part"
-            self._csv_file = open(self._csv_part, "w", newline="",  # noqa: SIM115 - closed in finish
-                                  buffering=1 << 16)
+            if stream_csv:
+                self._csv_part = out / f".telemetry.csv.{self._token}.part"
+                self._csv_file = open(self._csv_part, "w", newline="",  # noqa: SIM115 - closed in finish
+                                      buffering=1 << 16)
         except OSError as exc:
             raise RunInputError(f"--out {out}: {exc.strerror or exc}") from None
-        self._csv = csv.writer(self._csv_file)
-        self._csv.writerow(_CSV_COLUMNS)
+        if self._csv_file is not None:
+            self._csv = csv.writer(self._csv_file)
+            self._csv.writerow(_CSV_COLUMNS)
 
     def on_state(self, msg: Message) -> None:
         if self._csv is None:
@@ -180,6 +287,12 @@ class _Outputs:
         for part, name in ((self._csv_part, "telemetry.csv"), (self.tlog_part, "run.tlog")):
             if part is not None and part.exists():
                 os.replace(part, self.out / name)
+        for name, data in self.files.items():
+            write_bytes_atomic(self.out / name, data)
+        if self.route_plan is not None:
+            from companion.planning.outputs import write_outputs
+
+            write_outputs(self.route_plan, self.out / "route")
         write_text_atomic(self.out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
 
 
@@ -205,8 +318,36 @@ class _ModeLog:
                                  "armed": heartbeat.armed})
 
 
+JobResult = MissionReport | RoverReport
+
+
+async def _job(inputs: _Inputs, vehicle: Vehicle, runner: OffboardRunner,
+               outputs: _Outputs) -> JobResult:
+    if inputs.rover is None:
+        assert inputs.mission is not None
+        return await fly_mission(vehicle, runner, inputs.mission,
+                                 max_duration_s=inputs.max_time_s)
+    rover = inputs.rover
+
+    def on_planned(data: dict[str, Any], plan: Any) -> None:
+        outputs.route_plan = plan  # its files are written with the others, at the end
+
+    return await drive_route(vehicle, runner, rover.map, rover.route, rover.settings,
+                             on_planned=on_planned, mission=inputs.mission)
+
+
+def _what(inputs: _Inputs) -> str:
+    if inputs.rover is None:
+        return f"flying {inputs.mission_path}"
+    route = inputs.rover.route
+    lanes = inputs.rover.settings.lanes
+    what = (f"driving {route.source}" if route is not None
+            else f"planning a route through {inputs.rover.map.source} from where it stands")
+    return what + (f" (its first {lanes} lane(s))" if lanes is not None else "")
+
+
 async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
-                   on_open: Callable[[Link], None]) -> MissionReport:
+                   on_open: Callable[[Link], None]) -> JobResult:
     settings = VehicleSettings(connect_timeout_s=inputs.timeout_s,
                                tlog_path=os.fspath(outputs.tlog_part)
                                if outputs.tlog_part is not None else None)
@@ -216,8 +357,8 @@ async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
             raise RunInputError(f"--vehicle {inputs.vehicle.value}: the autopilot at "
                                 f"{inputs.url} is a {vehicle.kind.value}")
         print(f"companion run: {vehicle.kind.value} ({vehicle.flavour.value}, system "
-              f"{vehicle.target[0]}, {vehicle.mode}) on {inputs.url}: flying "
-              f"{inputs.mission_path}", flush=True)
+              f"{vehicle.target[0]}, {vehicle.mode}) on {inputs.url}: {_what(inputs)}",
+              flush=True)
         outputs.vehicle = vehicle
         modes = _ModeLog(vehicle)
 
@@ -225,12 +366,12 @@ async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
             modes.on_state(msg)
             outputs.on_state(msg)
 
+        runner_settings = RunnerSettings(max_job_s=inputs.max_time_s)
         with vehicle.link.listen(["HEARTBEAT"], modes.on_heartbeat, source=vehicle.target):
             try:
-                async with OffboardRunner(vehicle, on_state=on_state) as runner:
+                async with OffboardRunner(vehicle, runner_settings, on_state=on_state) as runner:
                     try:
-                        report = await fly_mission(vehicle, runner, inputs.mission,
-                                                   max_duration_s=inputs.max_time_s)
+                        report = await _job(inputs, vehicle, runner, outputs)
                     finally:
                         stats = runner.stats
                         metrics["states"] = {
@@ -250,7 +391,8 @@ async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
     return report
 
 
-async def _run(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any]) -> tuple[int, str]:
+async def _run(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
+               result: list[JobResult]) -> tuple[int, str]:
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
     assert task is not None
@@ -263,7 +405,7 @@ async def _run(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any]) -> t
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop, sig.name)
     try:
-        return await _run_session(inputs, outputs, metrics)
+        return await _run_session(inputs, outputs, metrics, result)
     except asyncio.CancelledError:
         if not stopped_by:
             raise
@@ -273,8 +415,8 @@ async def _run(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any]) -> t
             loop.remove_signal_handler(sig)
 
 
-async def _run_session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any]
-                       ) -> tuple[int, str]:
+async def _run_session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
+                       result: list[JobResult]) -> tuple[int, str]:
     def on_open(link: Link) -> None:
         if link.endpoint.kind in ("udpin", "tcpin") and link.local_address is not None:
             host, port = link.local_address
@@ -283,38 +425,64 @@ async def _run_session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, An
 
     try:
         report = await _session(inputs, outputs, metrics, on_open)
+    except RoverRouteMismatch as exc:  # --route does not start where the rover is
+        raise RunInputError(str(exc)) from None
+    except RoverJobError as exc:  # no state, no route from where the rover stands
+        return 1, str(exc)
     except VehicleError as exc:  # no heartbeat, not ArduPilot/PX4, a mode never shown
         return 1, str(exc)
     except ProtocolError as exc:  # the vehicle refused or did not answer a command
         return 1, f"the vehicle did not do as asked: {exc}"
-    metrics["mission"].update(items_sent=report.items_sent, last_seq=report.last_seq,
-                              reached=list(report.reached), mode=report.mission_mode,
-                              started_s=report.started_s, ended_s=report.ended_s)
+    result.append(report)
+    if isinstance(report, MissionReport):
+        metrics["mission"].update(items_sent=report.items_sent, last_seq=report.last_seq,
+                                  reached=list(report.reached), mode=report.mission_mode,
+                                  started_s=report.started_s, ended_s=report.ended_s)
     if report.outcome is JobOutcome.DONE:
         return 0, report.reason
     return 1, report.reason
+
+
+def _rover_outputs(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
+                   report: RoverReport) -> None:
+    """The rover's metrics, telemetry.csv and pictures, after the drive (off the loop)."""
+    assert inputs.rover is not None
+    rover = inputs.rover
+    geometry = rover.settings.controller.geometry
+    eps = rover.settings.controller.wheels.slip_tolerance
+    track = map_track(report)
+    metrics["rover"] = rover_metrics(report, rover.map, geometry, eps, track=track)
+    metrics["durations"]["planning_s"] = report.planning_s
+    if outputs.out is None:
+        return
+    outputs.files["telemetry.csv"] = telemetry_csv(report, track).encode()
+    outputs.files.update(pictures(report, rover.map, track, geometry))
 
 
 def run_command(args: argparse.Namespace) -> int:
     """`companion run`; returns the exit status (see the module docstring)."""
     try:
         inputs = _inputs(args)
-        outputs = _Outputs(inputs.out)
-    except (RunInputError, MissionIoError, MissionJobError) as exc:
+        outputs = _Outputs(inputs.out, stream_csv=inputs.rover is None)
+    except (RunInputError, MissionIoError, MissionJobError, PlanningError,
+            RouteFileError) as exc:
         print(f"companion run: {exc}", file=sys.stderr)
         return 2
     for warning in inputs.warnings:
         print(f"companion run: warning: {warning}", file=sys.stderr)
     metrics: dict[str, Any] = {
         "command": "companion run", "vehicle": inputs.vehicle.value, "flavour": None,
-        "system_id": None, "job": "mission", "outcome": "aborted", "reason": "",
-        "durations": {"wall_s": 0.0, "vehicle_s": 0.0},
-        "mission": {"file": inputs.mission_path}, "mode_changes": [],
+        "system_id": None, "job": "mission" if inputs.rover is None else "rover-route",
+        "outcome": "aborted", "reason": "",
+        "durations": {"wall_s": 0.0, "vehicle_s": 0.0}, "mode_changes": [],
     }
+    if inputs.rover is None:
+        metrics["mission"] = {"file": inputs.mission_path}
     start = time.monotonic()
     status, reason = 1, "interrupted"
+    result: list[JobResult] = []
     try:
-        status, reason = asyncio.run(_run(inputs, outputs, metrics))
+        status, reason = asyncio.run(_run(inputs, outputs, metrics, result))
     except KeyboardInterrupt:
         status, reason = 1, "interrupted"
     except RunInputError as exc:
@@ -326,6 +494,8 @@ def run_command(args: argparse.Namespace) -> int:
         metrics["outcome"] = "done" if status == 0 else "aborted"
         metrics["reason"] = reason
         try:
+            if result and isinstance(result[0], RoverReport):
+                _rover_outputs(inputs, outputs, metrics, result[0])
             outputs.finish(metrics)
         except (OSError, MissionIoError) as exc:
             print(f"companion run: --out: {exc}", file=sys.stderr)
@@ -339,4 +509,4 @@ def run_command(args: argparse.Namespace) -> int:
     return status
 
 
-__all__ = ["RunInputError", "add_run_command", "run_command"]
+__all__ = ["ROVER_CONTROLLERS", "RunInputError", "add_run_command", "run_command"]

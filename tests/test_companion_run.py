@@ -59,7 +59,7 @@ def run_main(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, 
 @pytest.mark.parametrize(("extra", "says"), [
     (["--vehicle", "plane"], "--vehicle plane: the plane's job (the terrain-following survey "
                              "with the tube MPC, issue 8 §4) is not built yet"),
-    (["--vehicle", "rover4ws"], "the rover's job (row following, its own issue) is not built"),
+    (["--vehicle", "rover4ws"], "--vehicle rover4ws needs --map DIR"),
     (["--vehicle", "copter"], "--vehicle copter needs --mission FILE"),
     (["--vehicle", "copter", "--controller", "trmpc", "--mission", "M"],
      "--controller trmpc: the copter's job flies the autopilot's own mission"),

@@ -135,3 +135,31 @@ def test_a_start_in_the_headland_is_joined_by_a_transit() -> None:
     assert plan.segments[0]["kind"] == "transit"
     assert math.hypot(plan.reference.x[0] - p[0], plan.reference.y[0] - p[1]) < 1e-9
     assert plan.min_clearance_m > 0.0
+
+
+def test_the_lane_lines_are_smoothed_not_moved(planned: tuple[VineyardMap, RoutePlan]) -> None:
+    """The map's centre lines (a vertex every 0.5 m, ~1 cm of noise across) smoothed by a local
+    quadratic over 6 m: the lane reference's curvature stays within 0.04 1/m (+-1.6 deg of
+    counter-phase steering) past the first 4 m of each lane (where it blends from the turn),
+    straight or curved rows, where the raw lines gave up to 0.25 1/m; a line moves < 4 cm
+    (< 6 cm in the last metre at either end, where the fit is one-sided)."""
+    from companion.jobs.rover_metrics import distance_to_polyline
+    from companion.planning.lanes import smooth_line
+
+    m, plan = planned
+    for lane in m.lanes:
+        raw = lane.centre
+        smooth = smooth_line(raw)
+        d = distance_to_polyline(raw[:, 0], raw[:, 1], smooth[:, 0], smooth[:, 1])
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(raw, axis=0).T))])
+        inner = (arc > 1.0) & (arc < arc[-1] - 1.0)
+        assert d[inner].max() < 0.04
+        assert d.max() < 0.06
+    ref = plan.reference
+    for seg in plan.segments:
+        if seg["kind"] != "lane":
+            continue
+        sl = slice(seg["i0"], seg["i1"] + 1)
+        s_m = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(ref.x[sl]),
+                                                        np.diff(ref.y[sl])))])
+        assert np.abs(ref.curvature[sl][s_m > 4.0]).max() < 0.04

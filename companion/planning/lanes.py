@@ -9,6 +9,15 @@ vehicle's length and `mouth_extra_m`: there the whole footprint has left the row
 keep-outs, so a turn planned from it can steer at
 once. Inside the lanes the reference is the centre line itself (straight where the rows are);
 the planners (RRT*, DWA) work only from mouth to mouth.
+
+The map's centre lines have a vertex every ~0.5 m and ~1 cm of noise across (the canopy's
+edge as the cloud shows it): taken as they are, their curvature (the second difference over
+0.5 m) is +-0.05-0.25 1/m of noise on straight rows, which the steering's feed-forward would
+follow (+-5-8 deg of steering at 1.2 m/s, measured in the closed loop). So the line is smoothed
+first (`smooth_line`): resampled every 0.5 m of arc length and fitted by a local quadratic over
+`smooth_window_m` (6 m; Savitzky & Golay, Anal. Chem. 36 (1964) 1627), which keeps a curved
+row's bend (a 2 m sagitta over 45 m is a 0.008 1/m curve, a parabola over 6 m to 1e-6 m) and
+leaves ~0.005 1/m of curvature noise.
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.signal import savgol_filter
 
 from companion.planning.errors import RouteError
 from companion.planning.mapdata import MapLane, VineyardMap
@@ -89,6 +99,21 @@ def _end_tangent(c: FloatArray, at_start: bool, fit_m: float = 3.0) -> FloatArra
     return _unit(t)
 
 
+def smooth_line(c: FloatArray, window_m: float = 6.0, spacing_m: float = 0.5) -> FloatArray:
+    """The polyline resampled every `spacing_m` of arc length and smoothed by a local
+    quadratic fit over `window_m` (module docstring); its ends stay where they were."""
+    d = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(c, axis=0).T))])
+    total = float(d[-1])
+    n = max(2, math.ceil(total / spacing_m) + 1)
+    window = 2 * int(window_m / spacing_m / 2.0) + 1  # odd
+    if window < 5 or n < window:
+        return c  # too short to smooth, or no smoothing asked for
+    s = np.linspace(0.0, total, n)
+    x = savgol_filter(np.interp(s, d, c[:, 0]), window, 2, mode="interp")
+    y = savgol_filter(np.interp(s, d, c[:, 1]), window, 2, mode="interp")
+    return np.column_stack([x, y])
+
+
 def centre_in_gap(m: VineyardMap, geometry: RoverGeometry, c: FloatArray,
                   reach_m: float = 0.15) -> FloatArray:
     """The lane line moved sideways by the constant offset (within +-reach_m, 1 cm steps) that
@@ -109,7 +134,7 @@ def centre_in_gap(m: VineyardMap, geometry: RoverGeometry, c: FloatArray,
 
 
 def lane_passes(m: VineyardMap, geometry: RoverGeometry, mouth_extra_m: float = 0.2,
-                step_m: float = 0.5) -> list[LanePass]:
+                step_m: float = 0.5, smooth_window_m: float = 6.0) -> list[LanePass]:
     """Every corridor of the map as a LanePass (module docstring); RouteError when the vehicle
     does not fit a lane or no mouth fits in the headland."""
     rows = {r.id: r for r in m.rows}
@@ -118,7 +143,7 @@ def lane_passes(m: VineyardMap, geometry: RoverGeometry, mouth_extra_m: float = 
     for lane in m.lanes:
         if len(lane.centre) < 2:
             continue
-        c = centre_in_gap(m, geometry, lane.centre)
+        c = centre_in_gap(m, geometry, smooth_line(lane.centre, smooth_window_m))
         ext = []
         for side in SIDES:
             if side == "start":
