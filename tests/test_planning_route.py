@@ -6,6 +6,7 @@ steering stay within the vehicle's limits, and the same seed gives the same rout
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -163,3 +164,21 @@ def test_the_lane_lines_are_smoothed_not_moved(planned: tuple[VineyardMap, Route
         s_m = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(ref.x[sl]),
                                                         np.diff(ref.y[sl])))])
         assert np.abs(ref.curvature[sl][s_m > 4.0]).max() < 0.04
+
+
+def test_a_start_at_a_lanes_mouth_plans() -> None:
+    """Standing at the first lane's mouth, almost along it (the curved map's lane 0 heads 84
+    deg, the rover 90): the transit onto the lane is one sample long; the route starts where
+    the rover stands and its segments chain sample to sample (a one-sample piece once made the
+    builder index an empty column)."""
+    from companion.planning.lanes import lane_passes
+
+    m = load_map(map_dir("curved"))
+    mouth = next(p for p in lane_passes(m, G) if p.lane == 0).mouth("start")
+    plan = plan_route(m, np.random.default_rng(1), np.array([mouth[0], mouth[1], math.pi / 2]))
+    assert math.hypot(plan.reference.x[0] - mouth[0], plan.reference.y[0] - mouth[1]) < 1e-9
+    segs = plan.segments
+    assert segs[0]["i0"] == 0 and segs[-1]["i1"] == len(plan.reference.t) - 1
+    for a, b in itertools.pairwise(segs):
+        assert b["i0"] == a["i1"] and b["i1"] > b["i0"]
+    assert sum(s["kind"] == "lane" for s in segs) == len(m.lanes)

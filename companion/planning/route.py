@@ -271,6 +271,8 @@ class _Builder:
     def add(self, data: dict[str, FloatArray], info: dict[str, Any]) -> None:
         n = len(data["t"])
         skip = 1 if self.cols["t"] else 0  # the first sample repeats the previous end
+        if skip and n <= 1:
+            return  # nothing beyond where the route already is (a start at a lane's mouth)
         if skip:
             # the new piece's first sample is where the last one ended: any distance is a jump
             last_x, last_y = self.cols["x"][-1][-1], self.cols["y"][-1][-1]
