@@ -58,10 +58,12 @@ class Run:
 
 
 def run_rover(map_dir: Path, out: Path, home: tuple[float, float], *,
-              autopilot: str = "ardupilot", args: tuple[str, ...] = (),
-              timeout_s: float = 600.0) -> Run:
+              heading_deg: float | None = None, autopilot: str = "ardupilot",
+              args: tuple[str, ...] = (), timeout_s: float = 600.0) -> Run:
     """`companion run --vehicle rover4ws` listening (port 0, read back), the `sitl` rover
-    sending to it in lockstep on the map's DEM at `home` (lat, lon), recording its .tlog."""
+    sending to it in lockstep on the map's DEM at `home` (lat, lon), standing on
+    `heading_deg` (from true north; None: the SITL's default, north), recording its .tlog."""
+    where = f"{home[0]!r},{home[1]!r}" + ("" if heading_deg is None else f",,{heading_deg!r}")
     tlog = out.parent / f"{out.name}.sitl.tlog"
     companion = subprocess.Popen(
         [sys.executable, "-m", "companion", "run", "--vehicle", "rover4ws", "--connect",
@@ -74,7 +76,7 @@ def run_rover(map_dir: Path, out: Path, home: tuple[float, float], *,
         sitl = subprocess.Popen(
             [sys.executable, "-m", "sitl", "--vehicle", "rover4ws", "--autopilot", autopilot,
              "--connect", f"udpout:127.0.0.1:{port}", "--lockstep", "--terrain",
-             str(map_dir / "dem.tif"), "--home", f"{home[0]!r},{home[1]!r}", "--record",
+             str(map_dir / "dem.tif"), "--home", where, "--record",
              str(tlog)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         stdout, stderr = companion.communicate(timeout=timeout_s)
     finally:
@@ -100,6 +102,7 @@ class SitlRecord:
     home: tuple[float, float, float, float]  # lat, lon, x (north), y (east)
     modes: list[tuple[float, int]]
     commands_received: int
+    mission_counts: list[int]  # MISSION_COUNT of every mission upload the SITL received
 
 
 def read_record(tlog: Path) -> SitlRecord:
@@ -110,13 +113,19 @@ def read_record(tlog: Path) -> SitlRecord:
     home: tuple[float, float, float, float] | None = None
     modes: list[tuple[float, int]] = []
     commands = 0
+    counts: list[int] = []
     t_now = 0.0
     while (msg := log.recv_match(type=["ODOMETRY", "ACTUATOR_OUTPUT_STATUS", "HEARTBEAT",
                                        "NAMED_VALUE_FLOAT", "HOME_POSITION",
-                                       "SET_ACTUATOR_CONTROL_TARGET"])) is not None:
+                                       "SET_ACTUATOR_CONTROL_TARGET",
+                                       "MISSION_COUNT"])) is not None:
         kind = msg.get_type()
         if kind == "SET_ACTUATOR_CONTROL_TARGET":
             commands += 1
+            continue
+        if kind == "MISSION_COUNT":
+            if msg.get_srcSystem() != 1 and msg.mission_type == 0:
+                counts.append(int(msg.count))
             continue
         if msg.get_srcSystem() != 1 or msg.get_srcComponent() != 1:
             continue
@@ -142,7 +151,7 @@ def read_record(tlog: Path) -> SitlRecord:
     slip = [(t / 1e3, *(v[n] for n in SLIP_NAMES)) for t, v in sorted(slip_by_t.items())
             if len(v) == len(SLIP_NAMES)]
     return SitlRecord(np.asarray(odo, float).reshape(-1, 4), np.asarray(act, float).reshape(-1, 7),
-                      np.asarray(slip, float).reshape(-1, 5), home, modes, commands)
+                      np.asarray(slip, float).reshape(-1, 5), home, modes, commands, counts)
 
 
 @dataclass(frozen=True, eq=False)

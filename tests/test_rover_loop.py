@@ -12,11 +12,10 @@ read with pymavlink; `rover_loop_support`), not on what the controller believes.
   the SITL's record, which tests the map CRS <-> local NED conversion end to end.
 - Slip (the SITL's SLIP_FL..RR NAMED_VALUE_FLOATs): the same route driven again with every
   wheel at the CoG speed (`--controller equal-wheels`); the QP's slip far below it in the
-  turn, and within eps between the wheels on the lanes. Runs once the SITL publishes its slip
-  (skipped, saying so, by a SITL that has no such stream).
+  turn, and within eps between the wheels on the lanes.
 - Other layouts the map builder handles, planned and driven the same way (rows at 37 deg, a
-  1.8 m spacing, curved rows; PX4 on the curved one): the planner and controller are not
-  tuned to Parcel F.
+  1.8 m spacing, curved rows; PX4 on the curved one), from a standstill at lane 0's mouth in
+  the start headland facing into it: the planner and controller are not tuned to Parcel F.
 - The whole Parcel F route: `COMPANION_FULL_PARCEL=1` (not in CI: ~30 min of vehicle time).
 """
 
@@ -32,7 +31,6 @@ from typing import Any
 import numpy as np
 import pytest
 from planning_maps import map_dir as layout_map
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from rover_loop_support import (
     Run,
     SitlRecord,
@@ -48,20 +46,25 @@ from rover_loop_support import (
 
 from companion.planning.lanes import lane_passes
 from companion.planning.mapdata import VineyardMap, load_map
+from companion.planning.outputs import heading_deg_of
 from companion.rover4ws import RoverGeometry
 from mission_io.modes import Flavour, VehicleKind, mode_table
-from sitl.autopilot import telemetry as sitl_telemetry
 
 G = RoverGeometry()
 EPS = 5e-3  # the wheel QP's slip tolerance (WheelQpSettings.slip_tolerance)
-SITL_PUBLISHES_SLIP = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT in sitl_telemetry.DEFAULT_RATES_HZ
 
 
 def mouth(vmap: VineyardMap, lane: int, side: str) -> tuple[float, float]:
-    """(lat, lon) of a lane's mouth in a headland: where the rover starts, facing north."""
+    """(lat, lon) of a lane's mouth in a headland: where the rover starts."""
     p = next(p for p in lane_passes(vmap, G) if p.lane == lane).mouth(side)
     lon, lat = vmap.to_lonlat(np.array([p[0]]), np.array([p[1]]))
     return float(lat[0]), float(lon[0])
+
+
+def into_lane_deg(vmap: VineyardMap, lane: int, side: str) -> float:
+    """The heading (degrees from true north) into a lane from its mouth on `side`."""
+    theta = next(p for p in lane_passes(vmap, G) if p.lane == lane).entry_pose(side)[2]
+    return float(heading_deg_of(vmap, np.array([theta]))[0])
 
 
 @pytest.fixture(scope="session")
@@ -72,8 +75,10 @@ def parcel_f(tmp_path_factory: pytest.TempPathFactory) -> Path:
 class Judged:
     """One run and what the SITL recorded of it, in the map's CRS."""
 
-    def __init__(self, run: Run, map_dir: Path, lanes: int | None) -> None:
+    def __init__(self, run: Run, map_dir: Path, lanes: int | None,
+                 autopilot: str = "ardupilot") -> None:
         self.run = run
+        self.autopilot = autopilot
         assert (run.out / "metrics.json").exists(), run.stderr
         self.metrics: dict[str, Any] = json.loads((run.out / "metrics.json").read_text())
         route_dir = run.out / "route"
@@ -107,6 +112,11 @@ class Judged:
         assert rate.max() <= G.max_steer_rate_rad_s * (1 + 1e-6)
         assert np.abs(moving[:, 3:7]).max() <= G.max_wheel_speed_rad_s + 1e-6
         assert self.record.commands_received > 1000
+        # the route's mission went to the autopilot: the file's items but its header line,
+        # and for PX4 but home too (PX4 takes no home item)
+        mission = (run.out / "route" / "route.waypoints").read_text().splitlines()
+        expected = len(mission) - (2 if self.autopilot == "px4" else 1)
+        assert self.record.mission_counts == [expected]
 
     def _commanding_s(self) -> float:
         return float(self.metrics["rover"]["job"]["commanding_s"])
@@ -165,8 +175,6 @@ def test_fig18_the_companion_measured_what_the_sitl_recorded(fig18: Judged) -> N
     assert steps["steps"] == len(rows_csv) and steps["cpu"]["median"] > 0.0
 
 
-@pytest.mark.skipif(not SITL_PUBLISHES_SLIP, reason="this SITL publishes no per-wheel slip "
-                    "(NAMED_VALUE_FLOAT SLIP_FL..RR): the slip is judged once it does")
 def test_slip_far_below_equal_wheel_speeds(fig18: Judged, parcel_f: Path,
                                            tmp_path_factory: pytest.TempPathFactory) -> None:
     """The same route (its route folder), every wheel at the CoG speed: in the headland turn the
@@ -211,9 +219,10 @@ def test_slip_far_below_equal_wheel_speeds(fig18: Judged, parcel_f: Path,
 def test_other_layouts(layout: str, autopilot: str, tmp_path: Path) -> None:
     folder = layout_map(layout)
     vmap = load_map(folder)
-    run = run_rover(folder, tmp_path / "out", mouth(vmap, 0, "start"), autopilot=autopilot,
+    run = run_rover(folder, tmp_path / "out", mouth(vmap, 0, "start"),
+                    heading_deg=into_lane_deg(vmap, 0, "start"), autopilot=autopilot,
                     args=("--lanes", "2"))
-    judged = Judged(run, folder, 2)
+    judged = Judged(run, folder, 2, autopilot)
     judged.assert_drove_cleanly(2)
     hold = mode_table(Flavour(autopilot), VehicleKind.ROVER4WS).number(
         "AUTO.LOITER" if autopilot == "px4" else "HOLD")
