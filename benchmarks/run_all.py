@@ -25,6 +25,7 @@ from benchmarks import (
     bench_planning,
     bench_plants,
     bench_rover_control,
+    bench_rover_loop,
     bench_trmpc,
     bench_vehicle,
     bench_waypoints_read,
@@ -60,6 +61,8 @@ def main() -> int:
         "mapping": bench_mapping.run((150.0,) if args.quick else (375.0, 750.0, 1500.0)),
         # the rover's RRT* next to OMPL's RRTstar and without its quartile bins; DWA; route
         "planning": bench_planning.run(quick=args.quick),
+        # the rover's closed loop in lockstep: real-time factor, CPU per process
+        "rover_loop": bench_rover_loop.run(lanes=1 if args.quick else 2),
     }
     text = json.dumps(results, indent=2)
     out = Path(args.out)
