@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 from planning_maps import map_dir as layout_map
 from rover_loop_support import (
     Run,
@@ -51,6 +52,7 @@ from companion.rover4ws import RoverGeometry
 from mission_io.modes import Flavour, VehicleKind, mode_table
 
 G = RoverGeometry()
+FloatArray = NDArray[np.float64]
 EPS = 5e-3  # the wheel QP's slip tolerance (WheelQpSettings.slip_tolerance)
 
 
@@ -200,17 +202,24 @@ def test_slip_far_below_equal_wheel_speeds(fig18: Judged, parcel_f: Path,
     ours, theirs = turning(fig18.record), turning(equal)
     assert len(ours) > 100 and len(theirs) > 100
     assert np.median(theirs) > 5.0 * np.median(ours)
-    # lanes, steering settled over 0.5 s: the differential slip (each wheel against the mean)
-    s = qp
-    act = fig18.record.actuators
-    k = np.clip(np.searchsorted(act[:, 0], s[:, 0]) - 1, 0, len(act) - 1)
-    straight = (np.abs(act[k, 1]) < math.radians(5.0)) & steering_settled(act, s[:, 0]) & (
-        np.abs(act[k, 3:7]).min(axis=1) > 2.0)
-    assert straight.sum() > 500
-    wheels = s[straight, 1:]
+    # lanes, steering settled over 0.5 s: each wheel against the mean within eps; and on
+    # Parcel F's lanes (along the contour: no climbing) the slip itself
+    wheels = lane_slip(fig18.record)
+    assert len(wheels) > 500
     differential = np.abs(wheels - wheels.mean(axis=1, keepdims=True)).max(axis=1)
     assert differential.max() <= EPS
     assert np.median(np.abs(wheels).max(axis=1)) <= EPS
+
+
+def lane_slip(record: SitlRecord) -> FloatArray:
+    """The SITL's four slip ratios (rows: fl fr rl rr) where the rover drove straight on (both
+    axles within 5 deg of straight, the wheels above 2 rad/s) with the steering settled (it
+    moved less than 0.5 deg over the 0.5 s before)."""
+    s, act = record.slip, record.actuators
+    k = np.clip(np.searchsorted(act[:, 0], s[:, 0]) - 1, 0, len(act) - 1)
+    straight = ((np.abs(act[k, 1:3]) < math.radians(5.0)).all(axis=1)
+                & steering_settled(act, s[:, 0]) & (np.abs(act[k, 3:7]).min(axis=1) > 2.0))
+    return np.asarray(s[straight, 1:], float)
 
 
 @pytest.mark.parametrize(("layout", "autopilot"), [("angle_37", "ardupilot"),
@@ -224,6 +233,11 @@ def test_other_layouts(layout: str, autopilot: str, tmp_path: Path) -> None:
                     args=("--lanes", "2"))
     judged = Judged(run, folder, 2, autopilot)
     judged.assert_drove_cleanly(2)
+    # the wheels agree within eps on the lanes (where these lanes climb, the slip itself is
+    # the ~3 % traction takes, the same at every wheel)
+    wheels = lane_slip(judged.record)
+    assert len(wheels) > 300
+    assert np.abs(wheels - wheels.mean(axis=1, keepdims=True)).max() <= EPS
     hold = mode_table(Flavour(autopilot), VehicleKind.ROVER4WS).number(
         "AUTO.LOITER" if autopilot == "px4" else "HOLD")
     assert judged.final_mode() == hold
