@@ -31,6 +31,7 @@ from benchmarks import (
     bench_planning,
     bench_plants,
     bench_rover_control,
+    bench_rover_loop,
     bench_trmpc,
     bench_vehicle,
     bench_waypoints_read,
@@ -84,6 +85,8 @@ def main() -> int:
         # the plane's job in lockstep (companion + SITL, the Parcel F survey): real-time
         # factor, CPU per process while it flies, while it waits and without a peer
         "plane_loop": bench_plane_loop.run("px4", 1 if args.quick else 2),
+        # the rover's closed loop in lockstep: real-time factor, CPU per process
+        "rover_loop": bench_rover_loop.run(lanes=1 if args.quick else 2),
     }
     text = json.dumps(results, indent=2)
     out = Path(args.out)

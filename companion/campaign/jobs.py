@@ -168,9 +168,7 @@ def command_problem(vehicle: str, args: Sequence[str]) -> str | None:
             namespace = parser.parse_args(argv)
     except _Refused as exc:
         return str(exc)
-    check = getattr(run, "_inputs", None)  # what `companion run` checks before connecting
-    if check is None:
-        return None
+    check = run.check_args  # what `companion run` checks before connecting
     from companion.errors import CompanionError
     from mission_io.errors import MissionIoError
 

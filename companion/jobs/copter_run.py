@@ -53,7 +53,7 @@ from mission_io.modes import VehicleKind
 Message = Any
 
 
-def _settings(args: argparse.Namespace) -> tuple[CopterJobSettings, Path | None]:
+def copter_settings(args: argparse.Namespace) -> tuple[CopterJobSettings, Path | None]:
     try:
         parse_url(args.connect)
     except LinkError as exc:
@@ -255,7 +255,7 @@ async def _run(args: argparse.Namespace, settings: CopterJobSettings,
 def run_copter_map(args: argparse.Namespace) -> int:
     """The copter's map job (module docstring); the exit status."""
     try:
-        settings, out = _settings(args)
+        settings, out = copter_settings(args)
         outputs = _CopterOutputs(out)
     except RunInputError as exc:
         print(f"companion run: {exc}", file=sys.stderr)
@@ -294,4 +294,4 @@ def run_copter_map(args: argparse.Namespace) -> int:
     return status
 
 
-__all__ = ["run_copter_map"]
+__all__ = ["copter_settings", "run_copter_map"]
