@@ -70,7 +70,9 @@ def test_lanes_at_1_5_m_above_the_terrain_and_3_m_s(
     assert m.lane_height_error_max_m <= 0.15
     # the height above the DEM itself (not only against the reference's)
     plan = flight.plan
-    lane = plan.reference.phase[track.reference_index] == int(CopterPhase.LANE)
+    # the controller holds the last sample past the end (as flight_metrics, clipped)
+    k = np.clip(track.reference_index, 0, plan.reference.phase.size - 1)
+    lane = plan.reference.phase[k] == int(CopterPhase.LANE)
     agl = (plan.reference.origin_alt_m - track.states[lane, 2]
            - plan.ground(track.states[lane, 0], track.states[lane, 1]))
     beside = _beside_rows(flight, track)[lane]
