@@ -148,3 +148,29 @@ def test_a_link_parses_a_datagram_as_pymavlink_does(data: bytes) -> None:
     for a, b in zip(ours, theirs, strict=True):
         _same(a, b)
     assert link.mav.buf_len() == 0  # a partial tail is never kept for the next datagram
+
+
+def _filled(cls: Any) -> Any:
+    """A message of `cls` with every field nonzero (no trailing zeros for the framing to cut)."""
+    wire = [b"ab" if token.endswith("s") else 1.5 if token in "fd" else 1
+            for token in re.findall(r"\d*[a-zA-Z]", cls.unpacker.format)]
+    return cls(*(wire[order] for order in cls.orders))
+
+
+def test_every_array_free_message_type_is_unframed_as_pymavlink_does() -> None:
+    """Each type has its own generated decoder: every one of them, with its payload cut to one
+    byte (all zeros) and whole, is what pymavlink's parser makes of the same bytes."""
+    sender = mavlink2.MAVLink(None, 7, 9)
+    link = Link(parse_url("udpin:127.0.0.1:0"), LinkSettings())
+    checked = 0
+    for cls in CLASSES:
+        if any(length != 1 for length in cls.lengths):
+            continue
+        for msg in (_zeros(cls), _filled(cls)):
+            data = bytes(msg.pack(sender))
+            ours = link._parse(link.mav, data, datagram=True)
+            theirs = pymavlink_parse(data)
+            assert len(ours) == len(theirs) == 1, cls.msgname
+            _same(ours[0], theirs[0])
+            checked += 1
+    assert checked > 300

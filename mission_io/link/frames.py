@@ -21,70 +21,150 @@ incompat_flags has bit 0 set.
 
 from __future__ import annotations
 
-import operator
+import functools
+import keyword
 import re
 import struct
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from mission_io.link.codec import MAVLinkMessage
 
 _MAGIC_V2 = 0xFD
-_HEADER = struct.Struct("<BBBBBBBHB")
 _HEADER_LEN = 10
 _CRC = struct.Struct("<H")
 _MAX_PAYLOAD = 255
 
 
-_mcrf4xx: Callable[..., int] | None = getattr(mavlink2, "mcrf4xx", None)
-
-
-def _crc16_python(data: bytes | memoryview, extra: bytes) -> int:
-    accumulator = mavlink2.x25crc(bytes(data))
-    accumulator.accumulate(extra)
+def _mcrf4xx_python(data: bytes, crc: int) -> int:
+    accumulator = mavlink2.x25crc()
+    accumulator.crc = crc
+    accumulator.accumulate(data)
     return int(accumulator.crc)
 
 
-def _crc16_c(data: bytes | memoryview, extra: bytes) -> int:
-    assert _mcrf4xx is not None
-    return _mcrf4xx(extra, _mcrf4xx(data, 0xFFFF))
+# CRC-16/MCRF4XX of `data` continued from `crc`: in C (`fastcrc`, which pymavlink uses when it
+# is installed, and pymavlink 2.4.50 requires) if pymavlink found it, else pymavlink's Python loop
+_mcrf4xx: Callable[[bytes, int], int] = getattr(mavlink2, "mcrf4xx", None) or _mcrf4xx_python
 
-
-# CRC-16/MCRF4XX of `data` then the CRC_EXTRA byte `extra`: in C (`fastcrc`, which pymavlink
-# uses when it is installed, and pymavlink 2.4.50 requires) if pymavlink found it, else in
-# pymavlink's Python loop
-_crc16 = _crc16_c if _mcrf4xx is not None else _crc16_python
+# What pymavlink's constructors and `decode` leave on every message and header, in this order
+# (`vars()` order included). A pymavlink whose layout differs gets no generated decoders.
+_MESSAGE_LAYOUT = ("_header", "_payload", "_msgbuf", "_crc", "_fieldnames", "_type", "_signed",
+                   "_link_id", "_instances", "_instance_field", "_instance_offset")
+_HEADER_LAYOUT = ("mlen", "seq", "srcSystem", "srcComponent", "msgId", "incompat_flags",
+                  "compat_flags")
+_LAYOUT_MATCHES = tuple(vars(mavlink2.MAVLink_header(0))) == _HEADER_LAYOUT
 
 
 class _Plan:
-    """How one message type is framed: its class, CRC_EXTRA, struct, field orders."""
+    """How one message type is framed: its class, CRC_EXTRA, struct, field orders, and the
+    two functions made for it (`pack`: message -> full payload; `decode`: one whole frame ->
+    message)."""
 
-    __slots__ = ("cls", "crc_extra", "declared", "has_text", "msg_id", "size", "unpacker",
-                 "wire_values")
+    __slots__ = ("cls", "crc_extra", "decode", "id_bytes", "msg_id", "pack", "size")
 
     crc_extra: bytes  # the message's CRC_EXTRA, as the one byte the CRC runs over last
 
-    def __init__(self, cls: Any, wire_attributes: list[str]) -> None:
+    def __init__(self, cls: Any, wire_attributes: list[str], layout_ok: bool) -> None:
         self.cls = cls
         self.msg_id: int = cls.id
+        self.id_bytes = cls.id.to_bytes(3, "little")
         self.crc_extra = bytes((cls.crc_extra,))
-        self.unpacker: struct.Struct = cls.unpacker
         self.size: int = cls.unpacker.size
-        # the field values in wire order, as one tuple
-        getter = operator.attrgetter(*wire_attributes)
-        self.wire_values: Callable[[Any], tuple[Any, ...]] = (
-            getter if len(wire_attributes) > 1 else (lambda msg: (getter(msg),)))
-        # wire order -> declaration order, the order the class's __init__ takes
-        picker = operator.itemgetter(*cls.orders)
-        self.declared: Callable[[tuple[Any, ...]], tuple[Any, ...]] = (
-            picker if len(cls.orders) > 1 else (lambda values: (picker(values),)))
-        self.has_text = "s" in cls.unpacker.format
+        self.pack: Callable[[Any], bytes] = _make_pack(cls, wire_attributes)
+        has_text = "s" in cls.unpacker.format
+        self.decode: Callable[[bytes, int, int], Any] = (
+            _make_decode(cls) if layout_ok and not has_text and _LAYOUT_MATCHES
+            else functools.partial(_decode_by_constructor, cls, has_text))
 
 
-def _wire_attributes(cls: Any) -> list[str] | None:
-    """The attributes that hold each field's wire value, in wire order; None if this class is
+def _run(source: str, name: str, namespace: dict[str, Any]) -> Any:
+    exec(compile(source, f"<mission_io.link.frames {name}>", "exec"), namespace)
+    return namespace[name]
+
+
+def _make_pack(cls: Any, wire_attributes: list[str]) -> Callable[[Any], bytes]:
+    """msg -> its payload, untrimmed: the struct packing the attributes in wire order,
+    without the tuple `attrgetter` would build."""
+    args = ", ".join(f"msg.{name}" for name in wire_attributes)
+    return cast(Callable[[Any], bytes], _run(
+        f"def pack(msg):\n    return _pack({args})\n", "pack", {"_pack": cls.unpacker.pack}))
+
+
+def _make_decode(cls: Any) -> Callable[[bytes, int, int], Any]:
+    """(frame, payload length, crc) -> the message, exactly as pymavlink's `decode` builds it
+    (the same attributes with the same values, in the same order), without its two-level
+    constructor and the header it builds twice. `frame` is one whole unsigned MAVLink 2 frame
+    of this type, its CRC checked. Generated per type, so the fields are assigned from the
+    unpacked tuple directly in declaration order."""
+    lines = [
+        "def decode(frame, mlen, crc):",
+        "    payload = frame[10:-2]",
+        "    if mlen != SIZE:  # trailing zeros were cut, or a newer dialect's extensions",
+        "        payload = (payload + PAD)[:SIZE]",
+        "    v = unpack(payload)",
+        "    header = new(Header)",
+        "    header.mlen = mlen",
+        "    header.seq = frame[4]",
+        "    header.srcSystem = frame[5]",
+        "    header.srcComponent = frame[6]",
+        "    header.msgId = MSG_ID",
+        "    header.incompat_flags = 0",
+        "    header.compat_flags = frame[3]",
+        "    msg = new(Cls)",
+        "    msg._header = header",
+        "    msgbuf = bytearray(frame)",
+        "    msg._payload = msgbuf[6:-2]",
+        "    msg._msgbuf = msgbuf",
+        "    msg._crc = crc",
+        "    msg._fieldnames = FIELDNAMES",
+        "    msg._type = NAME",
+        "    msg._signed = False",
+        "    msg._link_id = None",
+        "    msg._instances = None",
+        "    msg._instance_field = INSTANCE_FIELD",
+        "    msg._instance_offset = INSTANCE_OFFSET",
+    ]
+    lines += [f"    msg.{name} = v[{wire}]" for name, wire in zip(cls.fieldnames, cls.orders,
+                                                                   strict=True)]
+    lines.append("    return msg")
+    namespace = {"SIZE": cls.unpacker.size, "PAD": bytes(cls.unpacker.size),
+                 "unpack": cls.unpacker.unpack, "new": object.__new__,
+                 "Header": mavlink2.MAVLink_header, "MSG_ID": cls.id, "Cls": cls,
+                 "FIELDNAMES": cls.fieldnames, "NAME": cls.msgname,
+                 "INSTANCE_FIELD": cls.instance_field, "INSTANCE_OFFSET": cls.instance_offset}
+    return cast(Callable[[bytes, int, int], Any],
+                _run("\n".join(lines) + "\n", "decode", namespace))
+
+
+def _decode_by_constructor(cls: Any, has_text: bool, frame: bytes, mlen: int, crc: int) -> Any:
+    """What `decode` does for types whose constructor does more than store its arguments
+    (char[] fields: pymavlink keeps the bytes and a decoded str), through the constructor."""
+    size = cls.unpacker.size
+    payload = frame[_HEADER_LEN:-2]
+    if mlen != size:
+        payload = (payload + bytes(size))[:size]
+    wire = cls.unpacker.unpack(payload)
+    values = [wire[order] for order in cls.orders]
+    if has_text:
+        values = [v.rstrip(b"\0") if isinstance(v, bytes) else v for v in values]
+    msg = cls(*values)
+    msgbuf = bytearray(frame)
+    # what pymavlink's decode() records on the message, so the two are interchangeable
+    msg._msgbuf = msgbuf
+    msg._payload = msgbuf[6:-2]
+    msg._crc = crc
+    msg._header = mavlink2.MAVLink_header(cls.id, 0, frame[3], mlen, frame[4], frame[5],
+                                          frame[6])
+    return msg
+
+
+def _wire_attributes(cls: Any) -> tuple[list[str], bool] | None:
+    """The attributes that hold each field's wire value, in wire order, and whether an
+    instance holds exactly `_MESSAGE_LAYOUT` and then one attribute per field, named for it, in
+    declaration order (then `_make_decode` builds it as pymavlink does); None if this class is
     not framed here. pymavlink keeps a char[] field's bytes in ``_<name>_raw`` (and a decoded
     str in ``<name>``); asked of a sample instance, so another pymavlink layout is noticed."""
     if not cls.orders or any(length != 1 for length in cls.lengths):
@@ -99,6 +179,8 @@ def _wire_attributes(cls: Any) -> list[str] | None:
         return None
     attributes = []
     for name, token in zip(cls.ordered_fieldnames, wire_tokens, strict=True):
+        if not name.isidentifier() or keyword.iskeyword(name):
+            return None
         if token.endswith("s"):
             raw = f"_{name}_raw"
             if isinstance(getattr(sample, raw, None), bytes):
@@ -109,15 +191,20 @@ def _wire_attributes(cls: Any) -> list[str] | None:
                 return None
         else:
             attributes.append(name)
-    return attributes
+    layout_ok = tuple(vars(sample)) == (*_MESSAGE_LAYOUT, *cls.fieldnames) and (
+        sample._fieldnames is cls.fieldnames and sample._type == cls.msgname
+        and sample._signed is False and sample._link_id is None and sample._instances is None
+        and sample._instance_field == cls.instance_field
+        and sample._instance_offset == cls.instance_offset)
+    return attributes, layout_ok
 
 
 def _plans() -> dict[int, _Plan]:
     plans = {}
     for msg_id, cls in mavlink2.mavlink_map.items():
-        attributes = _wire_attributes(cls)
-        if attributes is not None:
-            plans[msg_id] = _Plan(cls, attributes)
+        found = _wire_attributes(cls)
+        if found is not None:
+            plans[msg_id] = _Plan(cls, *found)
     return plans
 
 
@@ -132,17 +219,14 @@ def encode(msg: MAVLinkMessage, mav: Any) -> bytes | None:
     plan = _PLAN_BY_CLASS.get(type(msg))
     if plan is None:
         return None
-    payload = plan.unpacker.pack(*plan.wire_values(msg))
-    trimmed = payload.rstrip(b"\0")
-    if not trimmed:
-        trimmed = payload[:1]
+    payload = plan.pack(msg)
+    trimmed = payload.rstrip(b"\0") or payload[:1]
     seq = mav.seq
     mav.seq = (seq + 1) & 0xFF
-    msg_id = plan.msg_id
-    header = _HEADER.pack(_MAGIC_V2, len(trimmed), 0, 0, seq, mav.srcSystem, mav.srcComponent,
-                          msg_id & 0xFFFF, msg_id >> 16)
-    body = header + trimmed
-    return body + _CRC.pack(_crc16(memoryview(body)[1:], plan.crc_extra))
+    # the header after the magic byte: length, incompat and compat flags, seq, ids, msgid
+    header = bytes((len(trimmed), 0, 0, seq, mav.srcSystem, mav.srcComponent)) + plan.id_bytes
+    crc = _mcrf4xx(plan.crc_extra, _mcrf4xx(trimmed, _mcrf4xx(header, 0xFFFF)))
+    return b"".join((b"\xfd", header, trimmed, _CRC.pack(crc)))
 
 
 def decode_datagram(data: bytes) -> tuple[list[MAVLinkMessage], int]:
@@ -153,7 +237,6 @@ def decode_datagram(data: bytes) -> tuple[list[MAVLinkMessage], int]:
     offset = 0
     end = len(data)
     plans = _PLANS
-    view = memoryview(data)
     while end - offset >= _HEADER_LEN + 2 and data[offset] == _MAGIC_V2:
         mlen = data[offset + 1]
         if data[offset + 2]:  # incompat_flags: signed (or unknown) frames are pymavlink's
@@ -161,31 +244,14 @@ def decode_datagram(data: bytes) -> tuple[list[MAVLinkMessage], int]:
         frame_end = offset + _HEADER_LEN + mlen + 2
         if frame_end > end:
             break
-        msg_id = data[offset + 7] | (data[offset + 8] << 8) | (data[offset + 9] << 16)
-        plan = plans.get(msg_id)
+        plan = plans.get(data[offset + 7] | (data[offset + 8] << 8) | (data[offset + 9] << 16))
         if plan is None:
             break
-        crc_end = frame_end - 2
-        crc = data[crc_end] | (data[crc_end + 1] << 8)
-        if crc != _crc16(view[offset + 1:crc_end], plan.crc_extra):
+        # a datagram is mostly one frame: then no copy
+        frame = data if offset == 0 and frame_end == end else data[offset:frame_end]
+        crc = frame[-2] | (frame[-1] << 8)
+        if crc != _mcrf4xx(plan.crc_extra, _mcrf4xx(frame[1:-2], 0xFFFF)):
             break
-        payload = data[offset + _HEADER_LEN:crc_end]
-        if mlen < plan.size:
-            payload += bytes(plan.size - mlen)
-        elif mlen > plan.size:  # a newer dialect's extension fields: not ours to read
-            payload = payload[:plan.size]
-        values = plan.declared(plan.unpacker.unpack(payload))
-        if plan.has_text:
-            values = tuple(v.rstrip(b"\0") if isinstance(v, bytes) else v for v in values)
-        msg = plan.cls(*values)
-        msgbuf = bytearray(data[offset:frame_end])
-        # what pymavlink's decode() records on the message, so the two are interchangeable
-        msg._msgbuf = msgbuf
-        msg._payload = msgbuf[6:-2]
-        msg._crc = crc
-        msg._header = mavlink2.MAVLink_header(
-            msg_id, 0, data[offset + 3], mlen, data[offset + 4], data[offset + 5],
-            data[offset + 6])
-        msgs.append(msg)
+        msgs.append(plan.decode(frame, mlen, crc))
         offset = frame_end
     return msgs, offset
