@@ -119,6 +119,14 @@ class Link:
         buf = encode(msg, self.mav)
         if buf is None:
             self.mav.send(msg)  # a message type `frames` leaves to pymavlink
+        elif self._tlog is None and self._batch is None and self._port is not None:
+            stats = self._stats  # _write's common case, inline: one call less per message
+            stats.messages_out += 1
+            written = self._port.write(buf)
+            if written:
+                stats.bytes_out += written
+            else:
+                stats.send_drops += 1
         else:
             self._write(buf)
 
@@ -226,11 +234,23 @@ class Link:
         if msgs:
             self._deliver(msgs)
 
-    def _parse(self, parser: Any, data: bytes, *, datagram: bool) -> list[MAVLinkMessage]:
-        """The messages in `data`, BAD_DATA for what is not one (see `_dispatch`). Whole
+    def _parse_datagram(self, data: bytes) -> list[MAVLinkMessage]:
+        """`_parse` of one datagram on `mav`'s parser, with its common case first: nothing
+        but whole unsigned frames that `frames` reads."""
+        self._stats.bytes_in += len(data)
+        if not self._signing:
+            msgs, end = decode_datagram(data)
+            if end == len(data):
+                return msgs
+        return self._parse(self.mav, data, datagram=True, counted=True)
+
+    def _parse(self, parser: Any, data: bytes, *, datagram: bool,
+               counted: bool = False) -> list[MAVLinkMessage]:
+        """The messages in `data`, BAD_DATA for what is not one (see `_deliver`). Whole
         unsigned frames at the start go through `frames`, the rest through pymavlink."""
         stats = self._stats
-        stats.bytes_in += len(data)
+        if not counted:
+            stats.bytes_in += len(data)
         msgs: list[MAVLinkMessage] = []
         # (a datagram's parser is always empty: a partial frame is dropped at its end)
         if not self._signing and (datagram or parser.buf_len() == 0):
@@ -254,60 +274,62 @@ class Link:
         return msgs
 
     def _deliver(self, msgs: list[MAVLinkMessage]) -> None:
-        now = time.monotonic()
-        for msg in msgs:
-            self._dispatch(msg, now)
+        """Count, note the sender of, filter and hand out each message of one read.
 
-    def _dispatch(self, msg: MAVLinkMessage, now: float) -> None:
+        On the path of every message, so written for few calls: pymavlink's `_type` and
+        `_header` attributes are what `get_type()` and `get_header()` return."""
+        now = time.monotonic()
         stats = self._stats
-        msg_type: str = msg.get_type()
-        if msg_type == "BAD_DATA":
-            if msg.reason == INVALID_SIGNATURE:
-                stats.signing_rejects += 1
-            else:
-                stats.parse_errors += 1
-            return
-        stats.messages_in += 1
-        if self._tlog is not None:
-            self._tlog.write(tlog_stamp())
-            self._tlog.write(msg.get_msgbuf())
-        header = msg.get_header()
-        src_system: int = header.srcSystem
-        src_component: int = header.srcComponent
-        key = (src_system, src_component)
-        peer = self._peers.get(key)
-        if peer is None:
-            peer = self._peers[key] = PeerInfo(src_system, src_component, now, now)
-        peer.last_heard_s = now
-        peer.messages += 1
-        if msg_type == "HEARTBEAT":
-            peer.last_heartbeat_s = now
-            peer.heartbeat = Heartbeat(
-                msg.type, msg.autopilot, msg.base_mode, msg.custom_mode, msg.system_status,
-                msg.mavlink_version,
-            )
-        if not self._promiscuous:
-            targeting = self._targeting.get(msg_type)
-            if targeting is None:
-                names = getattr(type(msg), "fieldnames", ())
-                targeting = ("target_system" in names, "target_component" in names)
-                self._targeting[msg_type] = targeting
-            if targeting[0]:
-                target = msg.target_system
-                if target != 0 and target != self.system_id:
-                    stats.filtered += 1
-                    return
-                if targeting[1]:
-                    target = msg.target_component
-                    if target != 0 and target != self.component_id:
+        peers = self._peers
+        for msg in msgs:
+            msg_type: str = msg._type
+            if msg_type == "BAD_DATA":
+                if msg.reason == INVALID_SIGNATURE:
+                    stats.signing_rejects += 1
+                else:
+                    stats.parse_errors += 1
+                continue
+            stats.messages_in += 1
+            if self._tlog is not None:
+                self._tlog.write(tlog_stamp())
+                self._tlog.write(msg.get_msgbuf())
+            header = msg._header
+            src_system: int = header.srcSystem
+            src_component: int = header.srcComponent
+            peer = peers.get((src_system, src_component))
+            if peer is None:
+                peer = peers[(src_system, src_component)] = PeerInfo(
+                    src_system, src_component, now, now)
+            peer.last_heard_s = now
+            peer.messages += 1
+            if msg_type == "HEARTBEAT":
+                peer.last_heartbeat_s = now
+                peer.heartbeat = Heartbeat(
+                    msg.type, msg.autopilot, msg.base_mode, msg.custom_mode, msg.system_status,
+                    msg.mavlink_version,
+                )
+            if not self._promiscuous:
+                targeting = self._targeting.get(msg_type)
+                if targeting is None:
+                    names = getattr(type(msg), "fieldnames", ())
+                    targeting = ("target_system" in names, "target_component" in names)
+                    self._targeting[msg_type] = targeting
+                if targeting[0]:
+                    target = msg.target_system
+                    if target != 0 and target != self.system_id:
                         stats.filtered += 1
-                        return
-        subs = self._subs_by_type.get(msg_type)
-        if subs:
-            for sub in subs:
+                        continue
+                    if targeting[1]:
+                        target = msg.target_component
+                        if target != 0 and target != self.component_id:
+                            stats.filtered += 1
+                            continue
+            subs = self._subs_by_type.get(msg_type)
+            if subs:
+                for sub in subs:
+                    sub._offer(msg, src_system, src_component)
+            for sub in self._subs_all:
                 sub._offer(msg, src_system, src_component)
-        for sub in self._subs_all:
-            sub._offer(msg, src_system, src_component)
 
     def listen(
         self,
