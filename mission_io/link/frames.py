@@ -225,7 +225,8 @@ def encode(msg: MAVLinkMessage, mav: Any) -> bytes | None:
     mav.seq = (seq + 1) & 0xFF
     # the header after the magic byte: length, incompat and compat flags, seq, ids, msgid
     header = bytes((len(trimmed), 0, 0, seq, mav.srcSystem, mav.srcComponent)) + plan.id_bytes
-    crc = _mcrf4xx(plan.crc_extra, _mcrf4xx(trimmed, _mcrf4xx(header, 0xFFFF)))
+    # one CRC call over one joined buffer costs less than a call per piece
+    crc = _mcrf4xx(b"".join((header, trimmed, plan.crc_extra)), 0xFFFF)
     return b"".join((b"\xfd", header, trimmed, _CRC.pack(crc)))
 
 
@@ -250,7 +251,7 @@ def decode_datagram(data: bytes) -> tuple[list[MAVLinkMessage], int]:
         # a datagram is mostly one frame: then no copy
         frame = data if offset == 0 and frame_end == end else data[offset:frame_end]
         crc = frame[-2] | (frame[-1] << 8)
-        if crc != _mcrf4xx(plan.crc_extra, _mcrf4xx(frame[1:-2], 0xFFFF)):
+        if crc != _mcrf4xx(frame[1:-2] + plan.crc_extra, 0xFFFF):
             break
         msgs.append(plan.decode(frame, mlen, crc))
         offset = frame_end

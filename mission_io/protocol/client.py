@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission_io.mission import MissionItem, MissionType
 from mission_io.protocol.common import (
+    ACCEPTED,
     Message,
     MissionResult,
     ProtocolTiming,
@@ -38,6 +39,7 @@ class _Operation:
                  timing: ProtocolTiming = ProtocolTiming()) -> None:
         self.target = target
         self.mission_type = mission_type
+        self._wire_type = int(mission_type)  # as sent (int() of an enum member is not free)
         self.timing = timing
         self.result: MissionResult | None = None
         self.detail = ""
@@ -80,12 +82,12 @@ class _Operation:
 
     def _ack(self, result: MissionResult) -> Message:
         return mavlink.MAVLink_mission_ack_message(
-            self.target[0], self.target[1], int(result), int(self.mission_type))
+            self.target[0], self.target[1], int(result), self._wire_type)
 
     def _error_ack(self, msg: Message) -> bool:
         """An error ACK ends the operation early. An ACCEPTED one cannot be an answer to a
         download (the client sends the final ACK), so it is a stale duplicate: ignored."""
-        if msg.get_type() != "MISSION_ACK" or msg.type == MissionResult.ACCEPTED:
+        if msg.get_type() != "MISSION_ACK" or msg.type == ACCEPTED:
             return False
         self._finish(MissionResult.from_wire(msg.type), "the vehicle ended the transfer")
         return True
@@ -108,7 +110,7 @@ class UploadOperation(_Operation):
 
     def start(self, now_s: float) -> list[Message]:
         count = mavlink.MAVLink_mission_count_message(
-            self.target[0], self.target[1], self.count, int(self.mission_type))
+            self.target[0], self.target[1], self.count, self._wire_type)
         return self._arm(now_s, self.timing.default_timeout_s, [count])
 
     def on_message(self, msg: Message, now_s: float) -> list[Message]:
@@ -120,13 +122,14 @@ class UploadOperation(_Operation):
             if not 0 <= seq < self.count:
                 self._finish(MissionResult.INVALID_SEQUENCE, f"vehicle asked for item {seq}")
                 return [self._ack(MissionResult.INVALID_SEQUENCE)]
-            self.highest_requested = max(self.highest_requested, seq)
+            if seq > self.highest_requested:
+                self.highest_requested = seq
             # The vehicle re-requests what it misses (MAVSDK never resends on its own either);
             # we still resend the last item if the vehicle goes quiet, in case its ACK was lost.
             return self._arm(now_s, self.timing.default_timeout_s, [self._messages[seq]])
         if kind == "MISSION_ACK":
             result = MissionResult.from_wire(msg.type)
-            if result != MissionResult.ACCEPTED:
+            if result != ACCEPTED:
                 self._finish(result, "the vehicle refused the mission")
             elif self.highest_requested == self.count - 1:
                 self._finish(result)
@@ -157,17 +160,17 @@ class DownloadOperation(_Operation):
 
     def start(self, now_s: float) -> list[Message]:
         request = mavlink.MAVLink_mission_request_list_message(
-            self.target[0], self.target[1], int(self.mission_type))
+            self.target[0], self.target[1], self._wire_type)
         return self._arm(now_s, self.timing.default_timeout_s, [request])
 
     def _request_next(self, now_s: float) -> list[Message]:
         assert self.count is not None
         received = len(self._received)
         if received == self.count:
-            self._finish(MissionResult.ACCEPTED)
-            return [self._ack(MissionResult.ACCEPTED)]
+            self._finish(ACCEPTED)
+            return [self._ack(ACCEPTED)]
         request = mavlink.MAVLink_mission_request_int_message(
-            self.target[0], self.target[1], received, int(self.mission_type))
+            self.target[0], self.target[1], received, self._wire_type)
         return self._arm(now_s, self.timing.item_timeout_s, [request], self.timing.item_retries)
 
     def on_message(self, msg: Message, now_s: float) -> list[Message]:
@@ -193,7 +196,7 @@ class ClearOperation(_Operation):
 
     def start(self, now_s: float) -> list[Message]:
         clear = mavlink.MAVLink_mission_clear_all_message(
-            self.target[0], self.target[1], int(self.mission_type))
+            self.target[0], self.target[1], self._wire_type)
         return self._arm(now_s, self.timing.default_timeout_s, [clear])
 
     def on_message(self, msg: Message, now_s: float) -> list[Message]:

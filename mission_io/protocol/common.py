@@ -98,11 +98,15 @@ def item_from_message(msg: Message) -> MissionItem:
 
 
 _MISSION_TYPES = {int(t): t for t in MissionType}
+# An enum member read from its class costs about as much as the rest of a message's handling
+# (a descriptor call, in Python 3.11): the hot paths read module constants instead.
+_MISSION = MissionType.MISSION
+ACCEPTED = MissionResult.ACCEPTED
 
 
 def mission_type_of(msg: Message) -> MissionType:
     """The message's mission_type (MISSION if it has none, or one we do not know)."""
-    return _MISSION_TYPES.get(getattr(msg, "mission_type", 0), MissionType.MISSION)
+    return _MISSION_TYPES.get(getattr(msg, "mission_type", 0), _MISSION)
 
 
 _RESULT_BY_FIELD = {
@@ -121,4 +125,4 @@ def check_item(item: MissionItem) -> MissionResult:
     unusable coordinates (NaN parameters 1-4 are allowed: PX4 uses NaN for "keep yaw").
     """
     problem = item_problem(item)
-    return MissionResult.ACCEPTED if problem is None else _RESULT_BY_FIELD[problem[0]]
+    return ACCEPTED if problem is None else _RESULT_BY_FIELD[problem[0]]

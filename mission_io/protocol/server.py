@@ -28,6 +28,7 @@ from mission_io.protocol.command import (
     whole_number,
 )
 from mission_io.protocol.common import (
+    ACCEPTED,
     Message,
     MissionResult,
     ProtocolTiming,
@@ -166,7 +167,7 @@ class MissionServer:
             return []  # a duplicate, or ahead of what we asked: the pending request stands
         item = item_from_message(msg)
         verdict = check_item(item)
-        if verdict != MissionResult.ACCEPTED:
+        if verdict != ACCEPTED:
             self._upload = None
             return [self._ack(partner, mtype, verdict)]
         up.items.append(item)
