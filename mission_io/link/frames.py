@@ -234,9 +234,20 @@ def decode_datagram(data: bytes) -> tuple[list[MAVLinkMessage], int]:
     """The messages of the well-formed, unsigned MAVLink 2 frames of known, array-free types at
     the start of `data`, and where they end: the caller hands `data[end:]` to pymavlink's
     parser, which deals with whatever else is there exactly as it always has."""
+    end = len(data)
+    if end >= _HEADER_LEN + 2 and data[1] + _HEADER_LEN + 2 == end:
+        # the common case, a datagram of one frame: no loop, no copy
+        if data[0] != _MAGIC_V2 or data[2]:  # incompat_flags: signed frames are pymavlink's
+            return [], 0
+        plan = _PLANS.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        if plan is None:
+            return [], 0
+        crc = data[-2] | (data[-1] << 8)
+        if crc != _mcrf4xx(data[1:-2] + plan.crc_extra, 0xFFFF):
+            return [], 0
+        return [plan.decode(data, data[1], crc)], end
     msgs: list[MAVLinkMessage] = []
     offset = 0
-    end = len(data)
     plans = _PLANS
     while end - offset >= _HEADER_LEN + 2 and data[offset] == _MAGIC_V2:
         mlen = data[offset + 1]
@@ -248,8 +259,7 @@ def decode_datagram(data: bytes) -> tuple[list[MAVLinkMessage], int]:
         plan = plans.get(data[offset + 7] | (data[offset + 8] << 8) | (data[offset + 9] << 16))
         if plan is None:
             break
-        # a datagram is mostly one frame: then no copy
-        frame = data if offset == 0 and frame_end == end else data[offset:frame_end]
+        frame = data[offset:frame_end]
         crc = frame[-2] | (frame[-1] << 8)
         if crc != _mcrf4xx(frame[1:-2] + plan.crc_extra, 0xFFFF):
             break
