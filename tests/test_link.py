@@ -647,3 +647,50 @@ async def test_send_many_packs_frames_into_few_datagrams_in_order(transport: str
     assert sum(writes) == 100 * frame
     assert len(writes) == -(-100 * frame // (1400 // frame * frame))  # full batches, then the rest
     assert max(writes) <= 1400
+
+
+class _WouldBlockOnce:
+    """A socket whose first `send` would block (a full send buffer), then sends as the real one."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.blocked = 0
+
+    def send(self, data: bytes) -> int:
+        if not self.blocked:
+            self.blocked += 1
+            raise BlockingIOError
+        return self.sock.send(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+async def test_a_send_that_would_block_is_queued_not_dropped_and_order_is_kept() -> None:
+    """udpout writes go straight to the socket; one that would block goes to the transport's
+    queue instead, and the datagrams still arrive, all of them, in the order sent."""
+    received: asyncio.Queue[bytes] = asyncio.Queue(maxsize=100)
+
+    class Sink(asyncio.DatagramProtocol):
+        def datagram_received(self, data: bytes, addr: Any) -> None:
+            received.put_nowait(data)
+
+    loop = asyncio.get_running_loop()
+    transport, _ = await loop.create_datagram_endpoint(Sink, local_addr=("127.0.0.1", 0))
+    try:
+        port = transport.get_extra_info("sockname")[1]
+        async with open_link(f"udpout:127.0.0.1:{port}", replace(GCS, heartbeat_rate_hz=0)) as link:
+            udp: Any = link._port
+            udp._sock = _WouldBlockOnce(udp._sock)
+            for seq in range(5):
+                link.send(link.mav.mission_request_int_encode(1, 1, seq, 0))
+            seqs: list[int] = []
+            async with asyncio.timeout(2):
+                while len(seqs) < 5:
+                    (msg,) = mavlink2.MAVLink(None).parse_buffer(await received.get())
+                    seqs.append(msg.seq)
+            assert seqs == [0, 1, 2, 3, 4]
+            assert udp._sock.blocked == 1 and link.stats.send_drops == 0
+            assert link.stats.messages_out == 5
+    finally:
+        transport.close()

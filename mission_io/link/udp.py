@@ -82,8 +82,6 @@ class UdpPort(Port, asyncio.DatagramProtocol):
                 link._on_new_remote()
         link._deliver(msgs)
 
-    received = datagram_received
-
     def error_received(self, exc: Exception) -> None:
         # e.g. ICMP port unreachable while the peer is not up yet: not fatal for UDP.
         self.link._stats.transport_errors += 1
