@@ -59,7 +59,7 @@ import secrets
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -437,14 +437,7 @@ async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
                     try:
                         report = await _job(inputs, vehicle, runner, outputs)
                     finally:
-                        stats = runner.stats
-                        metrics["states"] = {
-                            "received": stats.states, "answered": stats.answered,
-                            "stamp_only": stats.stamp_only, "commanded": stats.commanded,
-                            "held": stats.held}
-                        metrics["misses"] = {"superseded": stats.superseded,
-                                             "gaps": stats.gaps}
-                        metrics["durations"]["vehicle_s"] = stats.vehicle_time_s
+                        record_runner(metrics, runner)
             finally:
                 metrics["mode_changes"] = modes.changes
                 link_stats = vehicle.link.stats
@@ -455,8 +448,27 @@ async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
     return report
 
 
-async def _run(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
-               result: list[JobResult]) -> tuple[int, str]:
+def print_listening(link: Link) -> None:
+    """The `listening on` line (with the real port) of a companion that waits to be called."""
+    if link.endpoint.kind in ("udpin", "tcpin") and link.local_address is not None:
+        host, port = link.local_address
+        print(f"companion run: listening on {link.endpoint.kind}:{host}:{port}", flush=True)
+
+
+def record_runner(metrics: dict[str, Any], runner: OffboardRunner) -> None:
+    """What the loop runner answered and missed, into a run's metrics."""
+    stats = runner.stats
+    metrics["states"] = {"received": stats.states, "answered": stats.answered,
+                         "stamp_only": stats.stamp_only, "commanded": stats.commanded,
+                         "held": stats.held}
+    metrics["misses"] = {"superseded": stats.superseded, "gaps": stats.gaps}
+    metrics["durations"]["vehicle_s"] = stats.vehicle_time_s
+
+
+Session = Callable[[], Coroutine[Any, Any, tuple[int, str]]]
+
+
+async def _until_signalled(session: Session) -> tuple[int, str]:
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
     assert task is not None
@@ -469,7 +481,7 @@ async def _run(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop, sig.name)
     try:
-        return await _run_session(inputs, outputs, metrics, result)
+        return await session()
     except asyncio.CancelledError:
         if not stopped_by:
             raise
@@ -479,16 +491,45 @@ async def _run(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
             loop.remove_signal_handler(sig)
 
 
+def execute(session: Session, outputs: _Outputs, metrics: dict[str, Any],
+            before_finish: Callable[[], None] | None = None) -> int:
+    """Run a job's session to its end (SIGINT/SIGTERM end it cleanly), then write its outputs
+    (after `before_finish`, which may add to them) and say in one line how it ended; the exit
+    status (module docstring)."""
+    start = time.monotonic()
+    status, reason = 1, "interrupted"
+    try:
+        status, reason = asyncio.run(_until_signalled(session))
+    except KeyboardInterrupt:
+        status, reason = 1, "interrupted"
+    except RunInputError as exc:
+        status, reason = 2, str(exc)
+    except LinkError as exc:  # the endpoint cannot be opened (port in use, no device)
+        status, reason = 2, f"--connect: {exc}"
+    finally:
+        metrics["durations"]["wall_s"] = time.monotonic() - start
+        metrics["outcome"] = "done" if status == 0 else "aborted"
+        metrics["reason"] = reason
+        try:
+            if before_finish is not None:
+                before_finish()
+            outputs.finish(metrics)
+        except (OSError, MissionIoError) as exc:
+            print(f"companion run: --out: {exc}", file=sys.stderr)
+            status = status or 1
+    if status == 0:
+        print(f"companion run: done: {reason}", flush=True)
+    elif status == 1:
+        print(f"companion run: aborted: {reason}", file=sys.stderr)
+    else:
+        print(f"companion run: {reason}", file=sys.stderr)
+    return status
+
+
 async def _run_session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
                        result: list[JobResult]) -> tuple[int, str]:
-    def on_open(link: Link) -> None:
-        if link.endpoint.kind in ("udpin", "tcpin") and link.local_address is not None:
-            host, port = link.local_address
-            print(f"companion run: listening on {link.endpoint.kind}:{host}:{port}",
-                  flush=True)
-
     try:
-        report = await _session(inputs, outputs, metrics, on_open)
+        report = await _session(inputs, outputs, metrics, print_listening)
     except VehicleError as exc:  # no heartbeat, not ArduPilot/PX4, a mode never shown
         return 1, str(exc)
     except ProtocolError as exc:  # the vehicle refused or did not answer a command
@@ -588,36 +629,15 @@ def run_command(args: argparse.Namespace) -> int:
     }
     if inputs.rover is None:
         metrics["mission"] = {"file": inputs.mission_path}
-    start = time.monotonic()
-    status, reason = 1, "interrupted"
     result: list[JobResult] = []
-    try:
-        status, reason = asyncio.run(_run(inputs, outputs, metrics, result))
-    except KeyboardInterrupt:
-        status, reason = 1, "interrupted"
-    except RunInputError as exc:
-        status, reason = 2, str(exc)
-    except LinkError as exc:  # the endpoint cannot be opened (port in use, no device)
-        status, reason = 2, f"--connect: {exc}"
-    finally:
-        metrics["durations"]["wall_s"] = time.monotonic() - start
-        metrics["outcome"] = "done" if status == 0 else "aborted"
-        metrics["reason"] = reason
-        try:
-            if result and isinstance(result[0], RoverReport):
-                _rover_outputs(inputs, outputs, metrics, result[0])
-            outputs.finish(metrics)
-        except (OSError, MissionIoError) as exc:
-            print(f"companion run: --out: {exc}", file=sys.stderr)
-            status = status or 1
-    if status == 0:
-        print(f"companion run: done: {reason}", flush=True)
-    elif status == 1:
-        print(f"companion run: aborted: {reason}", file=sys.stderr)
-    else:
-        print(f"companion run: {reason}", file=sys.stderr)
-    return status
+
+    def rover_outputs() -> None:
+        if result and isinstance(result[0], RoverReport):
+            _rover_outputs(inputs, outputs, metrics, result[0])
+
+    return execute(lambda: _run_session(inputs, outputs, metrics, result), outputs, metrics,
+                   rover_outputs)
 
 
 __all__ = ["PLANE_CONTROLLERS", "ROVER_CONTROLLERS", "RunInputError", "add_run_command",
-           "check_args", "run_command"]
+           "check_args", "execute", "print_listening", "record_runner", "run_command"]

@@ -19,13 +19,10 @@ track_3d.png, states.png, inputs.png), each written under a temporary name and r
 from __future__ import annotations
 
 import argparse
-import asyncio
 import io
 import math
 import os
-import signal
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +39,17 @@ from companion.jobs.copter_plan import CopterPlanError
 from companion.planning.copter import CopterProfile
 from companion.planning.errors import PlanningError
 from companion.planning.mapdata import load_map
-from companion.run import RunInputError, _ModeLog, _Outputs
+from companion.run import (
+    RunInputError,
+    _ModeLog,
+    _Outputs,
+    execute,
+    print_listening,
+    record_runner,
+)
 from companion.services.offboard import JobOutcome, OffboardRunner, RunnerSettings
 from companion.vehicle import VehicleSettings, open_vehicle
-from mission_io.atomic import write_bytes_atomic
-from mission_io.errors import LinkError, MissionIoError, ProtocolError
+from mission_io.errors import LinkError, ProtocolError
 from mission_io.link import parse_url
 from mission_io.modes import VehicleKind
 
@@ -142,20 +145,6 @@ def _flight_npz(report: CopterReport) -> bytes:
     return buffer.getvalue()
 
 
-class _CopterOutputs(_Outputs):
-    """`companion.run`'s outputs plus the files this job adds (written atomically)."""
-
-    def __init__(self, out: Path | None) -> None:
-        super().__init__(out)
-        self.extra: dict[str, bytes] = {}
-
-    def finish(self, metrics: dict[str, Any]) -> None:
-        if self.out is not None:
-            for name, data in self.extra.items():
-                write_bytes_atomic(self.out / name, data)
-        super().finish(metrics)
-
-
 def _pictures(report: CopterReport) -> dict[str, bytes]:
     plan, steps = report.plan, report.steps
     assert plan is not None
@@ -168,20 +157,14 @@ def _pictures(report: CopterReport) -> dict[str, bytes]:
 
 
 async def _session(args: argparse.Namespace, settings: CopterJobSettings,
-                   outputs: _CopterOutputs, metrics: dict[str, Any]) -> tuple[int, str]:
+                   outputs: _Outputs, metrics: dict[str, Any]) -> tuple[int, str]:
     vs = VehicleSettings(connect_timeout_s=args.timeout_s,
                          tlog_path=os.fspath(outputs.tlog_part)
                          if outputs.tlog_part is not None else None)
 
-    def on_open(link: Any) -> None:
-        if link.endpoint.kind in ("udpin", "tcpin") and link.local_address is not None:
-            host, port = link.local_address
-            print(f"companion run: listening on {link.endpoint.kind}:{host}:{port}",
-                  flush=True)
-
     report: CopterReport | None = None
     try:
-        async with open_vehicle(args.connect, vs, on_open=on_open) as vehicle:
+        async with open_vehicle(args.connect, vs, on_open=print_listening) as vehicle:
             metrics.update(flavour=vehicle.flavour.value, system_id=vehicle.target[0])
             if vehicle.kind is not VehicleKind.COPTER:
                 raise RunInputError(f"--vehicle copter: the autopilot at {args.connect} is a "
@@ -204,13 +187,7 @@ async def _session(args: argparse.Namespace, settings: CopterJobSettings,
                         try:
                             report = await fly_copter_map(vehicle, runner, args.map, settings)
                         finally:
-                            st = runner.stats
-                            metrics["states"] = {
-                                "received": st.states, "answered": st.answered,
-                                "stamp_only": st.stamp_only, "commanded": st.commanded,
-                                "held": st.held}
-                            metrics["misses"] = {"superseded": st.superseded, "gaps": st.gaps}
-                            metrics["durations"]["vehicle_s"] = st.vehicle_time_s
+                            record_runner(metrics, runner)
                 finally:
                     metrics["mode_changes"] = modes.changes
     except VehicleError as exc:
@@ -223,40 +200,16 @@ async def _session(args: argparse.Namespace, settings: CopterJobSettings,
     metrics["flight"] = _flight_figures(report)
     metrics["flight"].update(started_s=report.started_s, ended_s=report.ended_s)
     if report.plan is not None and report.steps.states and outputs.out is not None:
-        outputs.extra["flight.npz"] = _flight_npz(report)
-        outputs.extra.update(_pictures(report))
+        outputs.files["flight.npz"] = _flight_npz(report)
+        outputs.files.update(_pictures(report))
     return (0 if report.outcome is JobOutcome.DONE else 1), report.reason
-
-
-async def _run(args: argparse.Namespace, settings: CopterJobSettings,
-               outputs: _CopterOutputs, metrics: dict[str, Any]) -> tuple[int, str]:
-    loop = asyncio.get_running_loop()
-    task = asyncio.current_task()
-    assert task is not None
-    stopped_by: list[str] = []
-
-    def stop(name: str) -> None:
-        stopped_by.append(name)
-        task.cancel()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop, sig.name)
-    try:
-        return await _session(args, settings, outputs, metrics)
-    except asyncio.CancelledError:
-        if not stopped_by:
-            raise
-        return 1, f"stopped by {stopped_by[0]}"
-    finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.remove_signal_handler(sig)
 
 
 def run_copter_map(args: argparse.Namespace) -> int:
     """The copter's map job (module docstring); the exit status."""
     try:
         settings, out = copter_settings(args)
-        outputs = _CopterOutputs(out)
+        outputs = _Outputs(out)
     except RunInputError as exc:
         print(f"companion run: {exc}", file=sys.stderr)
         return 2
@@ -266,32 +219,7 @@ def run_copter_map(args: argparse.Namespace) -> int:
         "durations": {"wall_s": 0.0, "vehicle_s": 0.0}, "map": str(args.map),
         "mode_changes": [],
     }
-    start = time.monotonic()
-    status, reason = 1, "interrupted"
-    try:
-        status, reason = asyncio.run(_run(args, settings, outputs, metrics))
-    except KeyboardInterrupt:
-        status, reason = 1, "interrupted"
-    except RunInputError as exc:
-        status, reason = 2, str(exc)
-    except LinkError as exc:
-        status, reason = 2, f"--connect: {exc}"
-    finally:
-        metrics["durations"]["wall_s"] = time.monotonic() - start
-        metrics["outcome"] = "done" if status == 0 else "aborted"
-        metrics["reason"] = reason
-        try:
-            outputs.finish(metrics)
-        except (OSError, MissionIoError) as exc:
-            print(f"companion run: --out: {exc}", file=sys.stderr)
-            status = status or 1
-    if status == 0:
-        print(f"companion run: done: {reason}", flush=True)
-    elif status == 1:
-        print(f"companion run: aborted: {reason}", file=sys.stderr)
-    else:
-        print(f"companion run: {reason}", file=sys.stderr)
-    return status
+    return execute(lambda: _session(args, settings, outputs, metrics), outputs, metrics)
 
 
 __all__ = ["copter_settings", "run_copter_map"]
