@@ -1,6 +1,7 @@
 """mission_io.link.frames frames and unframes exactly as pymavlink does, for every message type
-of the dialect; what it leaves alone (signed frames, arrays, garbage, bad CRCs, MAVLink 1,
-partial frames) still reaches pymavlink's parser, with the same result as before."""
+of the dialect (numeric arrays included); what it leaves alone (signed frames, garbage, bad
+CRCs, MAVLink 1, partial frames) still reaches pymavlink's parser, with the same result as
+before."""
 
 from __future__ import annotations
 
@@ -79,10 +80,7 @@ def test_encode_writes_the_bytes_pymavlink_writes(msg: Any, seq: int, sysid: int
     theirs, ours = mavlink2.MAVLink(None, sysid, compid), mavlink2.MAVLink(None, sysid, compid)
     theirs.seq = ours.seq = seq
     frame = encode(msg, ours)
-    if frame is None:  # left to pymavlink: only message types with numeric arrays
-        assert any(length > 1 for length in type(msg).lengths)
-        assert ours.seq == seq
-        return
+    assert frame is not None  # every type of the dialect, numeric arrays included
     assert frame == msg.pack(theirs)
     assert ours.seq == (seq + 1) % 256
 
@@ -94,11 +92,24 @@ def _zeros(cls: Any) -> Any:
     return cls(*(wire[order] for order in cls.orders))
 
 
-def test_every_array_free_message_type_is_framed_here() -> None:
+def test_every_message_type_is_framed_here() -> None:
     mav = mavlink2.MAVLink(None, 1, 1)
     framed = [cls.msgname for cls in CLASSES if encode(_zeros(cls), mav) is not None]
-    array_free = [cls.msgname for cls in CLASSES if all(n == 1 for n in cls.lengths)]
-    assert framed == array_free and len(framed) > 150
+    assert framed == [cls.msgname for cls in CLASSES]
+    # the closed loop's messages, whose numeric arrays pymavlink used to frame
+    assert {"ODOMETRY", "SET_ACTUATOR_CONTROL_TARGET", "ATTITUDE_QUATERNION",
+            "ACTUATOR_OUTPUT_STATUS", "WHEEL_DISTANCE", "BATTERY_STATUS"} <= set(framed)
+
+
+def test_an_array_field_shorter_than_its_length_is_refused_as_pymavlink_refuses_it() -> None:
+    msg = mavlink2.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.5] * 7)
+    for pack in (lambda: msg.pack(mavlink2.MAVLink(None, 1, 1)),
+                 lambda: encode(msg, mavlink2.MAVLink(None, 1, 1))):
+        try:
+            pack()
+        except IndexError:
+            continue
+        raise AssertionError("a 7-item controls[8] was packed")
 
 
 _KEY = bytes(range(32))
@@ -151,21 +162,25 @@ def test_a_link_parses_a_datagram_as_pymavlink_does(data: bytes) -> None:
 
 
 def _filled(cls: Any) -> Any:
-    """A message of `cls` with every field nonzero (no trailing zeros for the framing to cut)."""
-    wire = [b"ab" if token.endswith("s") else 1.5 if token in "fd" else 1
-            for token in re.findall(r"\d*[a-zA-Z]", cls.unpacker.format)]
+    """A message of `cls` with every field nonzero (no trailing zeros for the framing to cut);
+    an array's items differ, so a field taken from the wrong items shows."""
+    wire: list[Any] = []
+    for token, length in zip(re.findall(r"\d*[a-zA-Z]", cls.unpacker.format), cls.lengths,
+                             strict=True):
+        one = 1.5 if token[-1] in "fd" else 1
+        wire.append(b"ab" if token.endswith("s") else
+                    [one + i for i in range(length)] if length > 1 else one)
     return cls(*(wire[order] for order in cls.orders))
 
 
-def test_every_array_free_message_type_is_unframed_as_pymavlink_does() -> None:
+def test_every_message_type_is_unframed_as_pymavlink_does() -> None:
     """Each type has its own generated decoder: every one of them, with its payload cut to one
-    byte (all zeros) and whole, is what pymavlink's parser makes of the same bytes."""
+    byte (all zeros) and whole, is what pymavlink's parser makes of the same bytes; array
+    fields come out as lists, as pymavlink's."""
     sender = mavlink2.MAVLink(None, 7, 9)
     link = Link(parse_url("udpin:127.0.0.1:0"), LinkSettings())
     checked = 0
     for cls in CLASSES:
-        if any(length != 1 for length in cls.lengths):
-            continue
         for msg in (_zeros(cls), _filled(cls)):
             data = bytes(msg.pack(sender))
             ours = link._parse(link.mav, data, datagram=True)
@@ -173,4 +188,4 @@ def test_every_array_free_message_type_is_unframed_as_pymavlink_does() -> None:
             assert len(ours) == len(theirs) == 1, cls.msgname
             _same(ours[0], theirs[0])
             checked += 1
-    assert checked > 300
+    assert checked == 2 * len(CLASSES)

@@ -5,12 +5,15 @@ datagram through its byte-stream state machine (`parse_char`, twice per frame) b
 rebuilds the message, and `MAVLink.send` makes a header object, a CRC object and four copies
 per frame. On a mission transfer, where each item waits for one frame in and one frame out,
 that was about half our client's time per item (benchmarks/bench_mission_transfer.py). So for
-the frames that make up nearly all traffic — MAVLink 2, unsigned, of a known message type
-without numeric arrays — a link frames and unframes them here, with pymavlink's own message
-classes and their tables (`unpacker`, `orders`, `crc_extra`, `ordered_fieldnames`), and
-produces exactly what pymavlink produces (tests/test_link_frames.py checks every message type
-of the dialect both ways). Everything else — signed frames, MAVLink 1, unknown ids, messages
-with arrays, garbage, a bad CRC — still goes through pymavlink's parser and `send`, unchanged.
+the frames that make up nearly all traffic — MAVLink 2, unsigned, of a known message type —
+a link frames and unframes them here, with pymavlink's own message classes and their tables
+(`unpacker`, `orders`, `lengths`, `crc_extra`, `ordered_fieldnames`), and produces exactly
+what pymavlink produces (tests/test_link_frames.py checks every message type of the dialect
+both ways). Numeric arrays (ODOMETRY's q and covariances, SET_ACTUATOR_CONTROL_TARGET's
+controls: the closed loop's two messages) are framed here too: a field of length L > 1 is L
+struct items on the wire and a list of them on the message, as pymavlink's `decode` makes it.
+Everything else — signed frames, MAVLink 1, unknown ids, garbage, a bad CRC — still goes
+through pymavlink's parser and `send`, unchanged.
 
 Frame layout (mavlink.io, "MAVLink 2 Packet Serialization"): 0xFD, payload length,
 incompat_flags, compat_flags, seq, sysid, compid, msgid (3 bytes, little-endian), payload
@@ -87,10 +90,16 @@ def _run(source: str, name: str, namespace: dict[str, Any]) -> Any:
 
 def _make_pack(cls: Any, wire_attributes: list[str]) -> Callable[[Any], bytes]:
     """msg -> its payload, untrimmed: the struct packing the attributes in wire order,
-    without the tuple `attrgetter` would build."""
-    args = ", ".join(f"msg.{name}" for name in wire_attributes)
-    return cast(Callable[[Any], bytes], _run(
-        f"def pack(msg):\n    return _pack({args})\n", "pack", {"_pack": cls.unpacker.pack}))
+    without the tuple `attrgetter` would build. An array field is indexed item by item, as
+    pymavlink's generated `pack` does (a shorter sequence raises IndexError there too)."""
+    args: list[str] = []
+    for name, length in zip(wire_attributes, cls.lengths, strict=True):
+        if length == 1:  # a scalar, or a char[] (one "Ns" item)
+            args.append(f"msg.{name}")
+        else:
+            args += [f"msg.{name}[{i}]" for i in range(length)]
+    source = f"def pack(msg):\n    return _pack({', '.join(args)})\n"
+    return cast(Callable[[Any], bytes], _run(source, "pack", {"_pack": cls.unpacker.pack}))
 
 
 def _make_decode(cls: Any) -> Callable[[bytes, int, int], Any]:
@@ -127,8 +136,9 @@ def _make_decode(cls: Any) -> Callable[[bytes, int, int], Any]:
         "    msg._instance_field = INSTANCE_FIELD",
         "    msg._instance_offset = INSTANCE_OFFSET",
     ]
-    lines += [f"    msg.{name} = v[{wire}]" for name, wire in zip(cls.fieldnames, cls.orders,
-                                                                   strict=True)]
+    for name, (tip, length) in zip(cls.fieldnames, _items(cls), strict=True):
+        lines.append(f"    msg.{name} = v[{tip}]" if length == 1
+                     else f"    msg.{name} = list(v[{tip}:{tip + length}])")
     lines.append("    return msg")
     namespace = {"SIZE": cls.unpacker.size, "PAD": bytes(cls.unpacker.size),
                  "unpack": cls.unpacker.unpack, "new": object.__new__,
@@ -139,6 +149,13 @@ def _make_decode(cls: Any) -> Callable[[bytes, int, int], Any]:
                 _run("\n".join(lines) + "\n", "decode", namespace))
 
 
+def _items(cls: Any) -> list[tuple[int, int]]:
+    """Per field, in declaration order: its first item in the unpacked struct tuple and how
+    many items it takes (pymavlink's `decode`: `sum(lengths[:order])`, `lengths[order]`)."""
+    lengths = cls.lengths
+    return [(sum(lengths[:order]), lengths[order]) for order in cls.orders]
+
+
 def _decode_by_constructor(cls: Any, has_text: bool, frame: bytes, mlen: int, crc: int) -> Any:
     """What `decode` does for types whose constructor does more than store its arguments
     (char[] fields: pymavlink keeps the bytes and a decoded str), through the constructor."""
@@ -147,7 +164,8 @@ def _decode_by_constructor(cls: Any, has_text: bool, frame: bytes, mlen: int, cr
     if mlen != size:
         payload = (payload + bytes(size))[:size]
     wire = cls.unpacker.unpack(payload)
-    values = [wire[order] for order in cls.orders]
+    values = [wire[tip] if length == 1 else list(wire[tip:tip + length])
+              for tip, length in _items(cls)]
     if has_text:
         values = [v.rstrip(b"\0") if isinstance(v, bytes) else v for v in values]
     msg = cls(*values)
@@ -167,12 +185,17 @@ def _wire_attributes(cls: Any) -> tuple[list[str], bool] | None:
     declaration order (then `_make_decode` builds it as pymavlink does); None if this class is
     not framed here. pymavlink keeps a char[] field's bytes in ``_<name>_raw`` (and a decoded
     str in ``<name>``); asked of a sample instance, so another pymavlink layout is noticed."""
-    if not cls.orders or any(length != 1 for length in cls.lengths):
-        return None  # numeric arrays take several struct items per field: left to pymavlink
-    wire_tokens = re.findall(r"\d*[a-zA-Z]", cls.unpacker.format)
-    if len(wire_tokens) != len(cls.ordered_fieldnames):
+    if not cls.orders:
         return None
-    samples = [b"" if token.endswith("s") else 0 for token in wire_tokens]
+    wire_tokens = re.findall(r"\d*[a-zA-Z]", cls.unpacker.format)
+    if len(wire_tokens) != len(cls.ordered_fieldnames) or len(cls.lengths) != len(wire_tokens):
+        return None
+    for token, length in zip(wire_tokens, cls.lengths, strict=True):
+        # a char[] is one "Ns" item of length 1; a numeric array "Lf" is L items, length L
+        if length != (1 if token.endswith("s") else int(token[:-1] or 1)):
+            return None
+    samples = [b"" if token.endswith("s") else [0] * length if length > 1 else 0
+               for token, length in zip(wire_tokens, cls.lengths, strict=True)]
     try:
         sample = cls(*(samples[order] for order in cls.orders))
     except Exception:
