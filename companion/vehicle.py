@@ -143,15 +143,20 @@ class _Cache:
         self.by_system: dict[int, dict[str, tuple[Message, float]]] = {}
 
     def offer(self, msg: Message) -> None:
-        src = msg.get_srcSystem()
+        # on the path of every message: pymavlink's `_header` and `_type` are what
+        # `get_srcSystem()` and `get_type()` read (as mission_io.link's dispatch does)
+        src: int = msg._header.srcSystem
         if self.system is not None and src != self.system:
             return
-        kind = msg.get_type()
-        if kind.startswith("UNKNOWN_"):  # ids outside the dialect would make the cache grow
-            return
+        kind: str = msg._type
         slots = self.by_system.get(src)
         if slots is None:
             slots = self.by_system[src] = {}
+        elif kind in slots:  # a type already kept (nearly every message): replace its value
+            slots[kind] = (msg, time.monotonic())
+            return
+        if kind.startswith("UNKNOWN_"):  # ids outside the dialect would make the cache grow
+            return
         slots[kind] = (msg, time.monotonic())
 
     def adopt(self, system: int) -> dict[str, tuple[Message, float]]:

@@ -150,11 +150,12 @@ class LockstepGate:
         self.missed = 0
         self.answered = 0
         self._pending: int | None = None
-        self._event = asyncio.Event()
+        # one future per wait and a plain loop timer for its timeout: a third of the CPU of
+        # an Event under asyncio.timeout, and the gate waits once per published state
+        self._waiter: asyncio.Future[bool] | None = None
 
     def publish(self, time_usec: int) -> None:
         self._pending = time_usec
-        self._event.clear()
 
     def answer(self, time_usec: int) -> None:
         # Only the answer to the pending state counts: a late answer to an older one must not
@@ -163,7 +164,9 @@ class LockstepGate:
         if self._pending is not None and time_usec == self._pending:
             self._pending = None
             self.answered += 1
-            self._event.set()
+            waiter = self._waiter
+            if waiter is not None and not waiter.done():
+                waiter.set_result(True)
 
     async def wait(self) -> bool:
         if self._pending is None:
@@ -171,19 +174,26 @@ class LockstepGate:
         if self.spin_s > 0:
             # Opt-in (ClockSettings.spin_s): poll the loop before blocking, which saves the
             # wake-up of a blocked process when the answer comes within a few hundred µs, at
-            # the price of a busy core. The event below is still what a slow answer is waited
-            # on; the poll is on purpose (hence the noqa).
+            # the price of a busy core. The future below is still what a slow answer is
+            # waited on; the poll is on purpose (hence the noqa).
             loop = asyncio.get_running_loop()
             spin_until = loop.time() + self.spin_s
             while self._pending is not None and loop.time() < spin_until:  # noqa: ASYNC110
                 await asyncio.sleep(0)
             if self._pending is None:
                 return True
+        loop = asyncio.get_running_loop()
+        waiter = self._waiter = loop.create_future()
+        timer = loop.call_later(self.timeout_s, self._expire, waiter)
         try:
-            async with asyncio.timeout(self.timeout_s):
-                await self._event.wait()
-            return True
-        except TimeoutError:
+            return await waiter
+        finally:
+            timer.cancel()
+            self._waiter = None
+
+    def _expire(self, waiter: asyncio.Future[bool]) -> None:
+        """The wall-clock timeout of a wait: the step goes on without the answer."""
+        if not waiter.done():
             self._pending = None
             self.missed += 1
-            return False
+            waiter.set_result(False)

@@ -335,10 +335,18 @@ class LocalTerrain:
         self.frame = frame
         self._to_native = Transformer.from_crs(frame.crs, terrain.crs, always_xy=True)
         self._jacobians: dict[tuple[int, int], tuple[float, float, float, float]] = {}
+        # the last point reprojected: a simulation step asks about the same point several
+        # times (contact, state, telemetry), and one pyproj call costs tens of µs
+        self._last: tuple[float, float, float, float] = (math.nan, math.nan, 0.0, 0.0)
 
     def _native(self, north_m: float, east_m: float) -> tuple[float, float]:
+        last = self._last
+        if north_m == last[0] and east_m == last[1]:
+            return last[2], last[3]
         x, y = self._to_native.transform(east_m, north_m)
-        return float(x), float(y)
+        x, y = float(x), float(y)
+        self._last = (north_m, east_m, x, y)
+        return x, y
 
     def _jacobian(self, north_m: float, east_m: float) -> tuple[float, float, float, float]:
         cell = self.JACOBIAN_CELL_M
