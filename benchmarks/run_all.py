@@ -32,6 +32,7 @@ from benchmarks import (
     bench_plants,
     bench_rover_control,
     bench_rover_loop,
+    bench_step_cost,
     bench_trmpc,
     bench_vehicle,
     bench_waypoints_read,
@@ -87,6 +88,10 @@ def main() -> int:
         "plane_loop": bench_plane_loop.run("px4", 1 if args.quick else 2),
         # the rover's closed loop in lockstep: real-time factor, CPU per process
         "rover_loop": bench_rover_loop.run(lanes=1 if args.quick else 2),
+        # what one simulated state costs around the controllers: CPU and Python calls per
+        # state, SITL and companion side by side, plane, rover and copter in lockstep
+        "step_cost": bench_step_cost.run(states=200 if args.quick else 500,
+                                         warm=50 if args.quick else 100),
     }
     text = json.dumps(results, indent=2)
     out = Path(args.out)
