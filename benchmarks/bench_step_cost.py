@@ -22,9 +22,10 @@ Measured in windows of `states` states after a warm-up, each side on its own: CP
 system, `getrusage`) per state, and, in a second run under cProfile, the Python
 function calls per state, a count that does not depend on the machine's load. `--baseline
 DIR` measures another checkout (e.g. `git archive main | tar -x -C DIR`) the same way in the
-same run, for a before/after. Wall-clock figures are left out on purpose: lockstep makes the
-two take turns, so `1 / (SITL + companion CPU per state) / 50` is the real-time factor the
-pair could reach with a core to itself (`cpu_bound_real_time_factor`).
+same run, for a before/after. Lockstep makes the two take turns, so `1 / (SITL + companion CPU
+per state) / 50` is the real-time factor the pair could reach with a core to itself
+(`cpu_bound_real_time_factor`); the pace it had in the window (`real_time_factor_under_load`,
+simulated over wall seconds) depends on everything else the machine was doing.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import resource
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -137,12 +139,14 @@ async def _companion(vehicle: str, warm: int, states: int, profile: bool,
             self.skip = skip
             self.seen = 0
             self.start = (0.0, 0.0)
+            self.wall = 0.0
             self.done = loop.create_future()
 
         def tick(self) -> None:
             self.seen += 1
             if self.seen == self.skip:
                 self.start = _cpu()
+                self.wall = time.perf_counter()
                 if prof is not None:
                     prof.enable()
             elif self.seen == self.skip + states:
@@ -151,7 +155,8 @@ async def _companion(vehicle: str, warm: int, states: int, profile: bool,
                 now = _cpu()
                 entry: dict[str, Any] = {
                     "states": states, "cpu_s": now[0] + now[1] - self.start[0] - self.start[1],
-                    "system_cpu_s": now[1] - self.start[1]}
+                    "system_cpu_s": now[1] - self.start[1],
+                    "wall_s": time.perf_counter() - self.wall}
                 if prof is not None:
                     stats = pstats.Stats(prof)
                     entry["calls"] = stats.total_calls  # type: ignore[attr-defined]
@@ -273,6 +278,9 @@ def _summary(cpu: dict[str, Any], calls: dict[str, Any] | None) -> dict[str, Any
         total_ms = sitl_ms + 1e3 * w["cpu_s"] / w["states"]
         out.setdefault("cpu_bound_real_time_factor", {})[phase] = round(
             1e3 / total_ms / STATE_RATE_HZ, 2)
+        if "wall_s" in w:  # the pair's pace as it was, on a machine shared with others
+            out.setdefault("real_time_factor_under_load", {})[phase] = round(
+                w["states"] / STATE_RATE_HZ / w["wall_s"], 2)
     if calls is not None:
         s, c = calls["sitl"], calls["companion"]
         out["sitl"]["python_calls_per_state"] = round(s["calls"] / s["states"], 1)

@@ -153,6 +153,7 @@ class LockstepGate:
         # one future per wait and a plain loop timer for its timeout: a third of the CPU of
         # an Event under asyncio.timeout, and the gate waits once per published state
         self._waiter: asyncio.Future[bool] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     def publish(self, time_usec: int) -> None:
         self._pending = time_usec
@@ -176,13 +177,15 @@ class LockstepGate:
             # wake-up of a blocked process when the answer comes within a few hundred µs, at
             # the price of a busy core. The future below is still what a slow answer is
             # waited on; the poll is on purpose (hence the noqa).
-            loop = asyncio.get_running_loop()
-            spin_until = loop.time() + self.spin_s
-            while self._pending is not None and loop.time() < spin_until:  # noqa: ASYNC110
+            running = asyncio.get_running_loop()
+            spin_until = running.time() + self.spin_s
+            while self._pending is not None and running.time() < spin_until:  # noqa: ASYNC110
                 await asyncio.sleep(0)
             if self._pending is None:
                 return True
-        loop = asyncio.get_running_loop()
+        loop = self._loop
+        if loop is None:  # looked up once: each lookup costs a getpid() syscall
+            loop = self._loop = asyncio.get_running_loop()
         waiter = self._waiter = loop.create_future()
         timer = loop.call_later(self.timeout_s, self._expire, waiter)
         try:
