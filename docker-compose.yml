@@ -3,7 +3,10 @@
 # vehicle, the one-shot steps between them, and the coordinator. Files pass through the shared
 # volume /demo-out (the same folder `companion demo` writes); MAVLink goes over UDP between a
 # companion and its vehicle's SITL, as it goes over a serial or Ethernet link on real hardware
-# (README: "docker-compose.yml and real hardware").
+# (README: "docker-compose.yml and real hardware"). The companions' links are not loopback, where
+# `companion run` signs MAVLink 2 by default; here they fly unsigned (`--no-signing`) so that a
+# ground station on the published ports needs no key. On real hardware give the autopilot and
+# the companion one key instead (`--signing-key FILE`; docs/daemon.md).
 #
 #   docker compose up        (needs a Docker engine; CI has none, tests/test_compose.py checks
 #                             that every command below exists in the package)
@@ -47,7 +50,7 @@ services:
   companion-plane:
     <<: *image
     command: ["companion", "run", "--vehicle", "plane", "--connect", "udpout:sitl-plane:14550",
-              "--mission", "/demo-out/survey.waypoints", "--terrain", "parcel-f",
+              "--no-signing", "--mission", "/demo-out/survey.waypoints", "--terrain", "parcel-f",
               "--out", "/demo-out/plane"]
     depends_on:
       sitl-plane: {condition: service_started}
@@ -78,7 +81,7 @@ services:
   companion-rover:
     <<: *image
     command: ["companion", "run", "--vehicle", "rover4ws", "--connect",
-              "udpout:sitl-rover:14570", "--mission", "/demo-out/field/route.waypoints",
+              "udpout:sitl-rover:14570", "--no-signing", "--mission", "/demo-out/field/route.waypoints",
               "--map", "/demo-out/seen/map", "--terrain", "/demo-out/seen/map/dem.tif",
               "--out", "/demo-out/rover"]
     depends_on:
@@ -87,7 +90,7 @@ services:
   companion-copter:
     <<: *image
     command: ["companion", "run", "--vehicle", "copter", "--connect",
-              "udpout:sitl-copter:14560", "--mission", "/demo-out/field/copter.waypoints",
+              "udpout:sitl-copter:14560", "--no-signing", "--mission", "/demo-out/field/copter.waypoints",
               "--terrain", "/demo-out/seen/map/dem.tif", "--out", "/demo-out/copter"]
     x-needs: "/demo-out/field/copter.waypoints: the quadrotor's share of the lanes, written by
       the coordinator (companion demo)"

@@ -52,6 +52,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -64,6 +65,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from companion.config import ConfigError, defer_defaults, given_by, resolve_args
 from companion.errors import CompanionError, VehicleError
 from companion.jobs.mission import MissionJobError, MissionReport, fly_mission
 from companion.jobs.plane_survey import (
@@ -93,14 +95,15 @@ from companion.jobs.survey_outputs import (
 )
 from companion.planning.errors import PlanningError
 from companion.planning.mapdata import VineyardMap, load_map
+from companion.runlog import RunLog
 from companion.services.offboard import JobOutcome, OffboardRunner, RunnerSettings
 from companion.vehicle import Vehicle, VehicleSettings, open_vehicle
 from mission_io.atomic import write_bytes_atomic, write_text_atomic
-from mission_io.errors import LinkError, MissionIoError, ProtocolError
+from mission_io.errors import LinkError, MissionIoError, ProtocolError, SigningKeyError
 from mission_io.files import read_mission
-from mission_io.link import Link, parse_url
+from mission_io.link import Link, parse_url, read_signing_key
 from mission_io.mission import Mission
-from mission_io.modes import VehicleKind
+from mission_io.modes import Flavour, VehicleKind
 from mission_io.terrain import Terrain, open_terrain
 
 Message = Any
@@ -120,10 +123,21 @@ def add_run_command(subparsers: Any) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = subparsers.add_parser(
         "run", help="run a vehicle's job over MAVLink, then hand it back to its autopilot",
         description=__doc__.splitlines()[0])
+    parser.add_argument("--config", metavar="FILE.toml", help="settings in a TOML file "
+                        "(docs/daemon.md); flags given here override it")
     parser.add_argument("--vehicle", required=True, choices=[k.value for k in VehicleKind])
     parser.add_argument("--connect", required=True, metavar="URL",
                         help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:, serial, udp:// ...")
-    parser.add_argument("--mission", metavar="FILE", help=".waypoints or .plan")
+    parser.add_argument("--flavour", choices=[f.value for f in Flavour],
+                        help="the autopilot expected (default: whichever answers); another is "
+                             "refused")
+    parser.add_argument("--signing", action=argparse.BooleanOptionalAction,
+                        help="MAVLink 2 signing (default: on for a link that is not loopback; "
+                             "on with --signing-key)")
+    parser.add_argument("--signing-key", metavar="FILE", help="the signing key: a file of 32 "
+                        "bytes, or of 64 hex digits")
+    parser.add_argument("--mission", metavar="FILE", help=".waypoints or .plan, or 'autopilot': "
+                        "fly the mission already on the autopilot (downloaded)")
     parser.add_argument("--map", metavar="DIR", help="a `companion map build` directory")
     parser.add_argument("--route", metavar="DIR", help="rover, copter: a `companion plan` "
                         "folder to follow (default: plan from the map)")
@@ -143,8 +157,91 @@ def add_run_command(subparsers: Any) -> argparse.ArgumentParser:
                         help="seconds to wait for the autopilot's heartbeat (default 10)")
     parser.add_argument("--max-time-s", type=float, default=3600.0, metavar="S",
                         help="give the job up after this much vehicle time (default 3600)")
+    parser.add_argument("--status-hz", type=float, default=1.0, metavar="HZ",
+                        help="the status line's rate on stderr (default 1; 0: none)")
+    parser.add_argument("--heartbeat-hz", type=float, default=1.0, metavar="HZ",
+                        help="our own HEARTBEAT's rate (default 1)")
     parser.set_defaults(handler=run_command)
-    return parser
+    return defer_defaults(parser)  # last: every option above is a --config key
+
+
+#: --mission's value for the mission already on the autopilot
+ON_BOARD = "autopilot"
+
+
+@dataclass(frozen=True)
+class LinkInputs:
+    """How `companion run` talks to its autopilot, from the (resolved) arguments."""
+
+    url: str
+    timeout_s: float
+    signing_key: bytes | None
+    heartbeat_hz: float
+    status_hz: float
+    flavour: Flavour | None
+
+    def vehicle_settings(self, tlog_part: Path | None) -> VehicleSettings:
+        return VehicleSettings(connect_timeout_s=self.timeout_s,
+                               heartbeat_rate_hz=self.heartbeat_hz,
+                               signing_key=self.signing_key,
+                               tlog_path=os.fspath(tlog_part) if tlog_part is not None else None)
+
+    def check(self, vehicle: Vehicle, kind: VehicleKind) -> None:
+        """The autopilot heard is the one asked for: `RunInputError` otherwise."""
+        if vehicle.kind is not kind:
+            raise RunInputError(f"--vehicle {kind.value}: the autopilot at {self.url} is a "
+                                f"{vehicle.kind.value}")
+        if self.flavour is not None and vehicle.flavour is not self.flavour:
+            raise RunInputError(f"--flavour {self.flavour.value}: the autopilot at {self.url} "
+                                f"is {vehicle.flavour.value}")
+
+
+def signing_secret(args: argparse.Namespace) -> bytes | None:
+    """The signing policy: the key to sign with, or None for an unsigned link. On with a key
+    (--signing-key), or asked for (--signing), and by default on every link that is not
+    loopback, where it then needs a key; off only when disabled (--no-signing)."""
+    endpoint = parse_url(args.connect)
+    if args.signing is False:
+        if args.signing_key is not None:
+            raise RunInputError(f"{given_by(args, 'signing_key')} with "
+                                f"{given_by(args, 'signing')} off: give one or the other")
+        return None
+    if args.signing_key is not None:
+        try:
+            return read_signing_key(args.signing_key)
+        except SigningKeyError as exc:
+            raise RunInputError(f"{given_by(args, 'signing_key')}: {exc}") from None
+    why = ("signing is on (--signing)" if args.signing else
+           f"{endpoint} is not a loopback link, so MAVLink 2 signing is on")
+    if args.signing or not endpoint.is_loopback:
+        raise RunInputError(f"--connect: {why}: give --signing-key FILE (32 bytes, or 64 hex "
+                            "digits) or, to fly unsigned, --no-signing")
+    return None
+
+
+def resolve(args: argparse.Namespace) -> LinkInputs:
+    """The --config file and the defaults put in place (`companion.config.resolve_args`), the
+    link's settings checked, the signing key read; `ConfigError`/`RunInputError` otherwise.
+    Every job calls it first (again is free)."""
+    resolve_args(args)
+    cached: LinkInputs | None = getattr(args, "_link_inputs", None)
+    if cached is not None:
+        return cached
+    try:
+        parse_url(args.connect)
+    except LinkError as exc:
+        raise RunInputError(f"{given_by(args, 'connect')}: {exc}") from None
+    for dest in ("timeout_s", "max_time_s", "heartbeat_hz"):
+        value = getattr(args, dest)
+        if not (math.isfinite(value) and value > 0):
+            raise RunInputError(f"{given_by(args, dest)} must be a number > 0, not {value!r}")
+    if not (math.isfinite(args.status_hz) and args.status_hz >= 0):
+        raise RunInputError(f"{given_by(args, 'status_hz')} must be a number >= 0, not "
+                            f"{args.status_hz!r}")
+    inputs = LinkInputs(args.connect, args.timeout_s, signing_secret(args), args.heartbeat_hz,
+                        args.status_hz, Flavour(args.flavour) if args.flavour else None)
+    args._link_inputs = inputs
+    return inputs
 
 
 @dataclass(frozen=True)
@@ -160,6 +257,7 @@ class _Inputs:
     controller: str | None = None
     terrain: Terrain | None = None
     rover: _RoverInputs | None = None
+    link: LinkInputs | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -229,10 +327,15 @@ def _rover_inputs(args: argparse.Namespace) -> _Inputs:
 
 
 def _inputs(args: argparse.Namespace) -> _Inputs:
-    """Everything checked before connecting; `RunInputError` (or a mission file's own error,
-    which names the line) for the first problem."""
+    """Everything checked before connecting; `RunInputError`, `ConfigError` (or a mission
+    file's own error, which names the line) for the first problem."""
+    link = resolve(args)
     if args.vehicle == VehicleKind.ROVER4WS.value:
-        return _rover_inputs(args)
+        return dataclasses.replace(_rover_inputs(args), link=link)
+    return dataclasses.replace(_job_inputs(args), link=link)
+
+
+def _job_inputs(args: argparse.Namespace) -> _Inputs:
     _check_link_and_times(args)
     plane = args.vehicle == VehicleKind.PLANE.value
     for name, value in (("--route", args.route), ("--lanes", args.lanes)):
@@ -248,7 +351,8 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
                             "(the tube MPC) or 'mpc' (the plain MPC baseline)")
     if args.mission is None and not plane:
         raise RunInputError("--vehicle copter needs --mission FILE (its job flies that "
-                            "mission in the autopilot's mission mode)")
+                            "mission in the autopilot's mission mode), or --mission autopilot "
+                            "(the one on board)")
     warnings = []
     job = "the plane's survey job" if plane else "the copter's mission job"
     if args.map is not None:
@@ -264,7 +368,7 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
         else:
             warnings.append(f"--terrain is not used by {job}")
     mission = None
-    if args.mission is not None:
+    if args.mission is not None and args.mission != ON_BOARD:
         mission = read_mission(args.mission)  # MissionFileError: path:line: what
         if not mission.body:
             raise RunInputError(f"{args.mission}: the mission has no items to fly")
@@ -274,7 +378,8 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
             except SurveyJobError as exc:
                 raise RunInputError(f"{args.mission}: {exc}") from None
     out = _out_dir(args)
-    return _Inputs(VehicleKind(args.vehicle), args.connect, args.mission, mission, out,
+    mission_path = None if args.mission == ON_BOARD else args.mission
+    return _Inputs(VehicleKind(args.vehicle), args.connect, mission_path, mission, out,
                    args.timeout_s, args.max_time_s, tuple(warnings),
                    (args.controller or PLANE_CONTROLLERS[0]) if plane else None, terrain)
 
@@ -378,16 +483,15 @@ JobResult = MissionReport | SurveyReport | RoverReport
 
 
 async def _job(inputs: _Inputs, vehicle: Vehicle, runner: OffboardRunner,
-               outputs: _Outputs) -> JobResult:
+               outputs: _Outputs, log: RunLog) -> JobResult:
     if inputs.vehicle is VehicleKind.PLANE:
         job = SurveyJobSettings(tube=inputs.controller == "trmpc",
                                 max_duration_s=inputs.max_time_s)
         return await fly_survey(vehicle, runner, inputs.mission, inputs.terrain, job,
                                 on_step=outputs.on_step)
     if inputs.rover is None:
-        assert inputs.mission is not None
         return await fly_mission(vehicle, runner, inputs.mission,
-                                 max_duration_s=inputs.max_time_s)
+                                 max_duration_s=inputs.max_time_s, on_phase=log.set_phase)
     rover = inputs.rover
 
     def on_planned(data: dict[str, Any], plan: Any) -> None:
@@ -412,14 +516,13 @@ def _what(inputs: _Inputs) -> str:
 
 async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
                    on_open: Callable[[Link], None]) -> JobResult:
-    settings = VehicleSettings(connect_timeout_s=inputs.timeout_s,
-                               tlog_path=os.fspath(outputs.tlog_part)
-                               if outputs.tlog_part is not None else None)
-    async with open_vehicle(inputs.url, settings, on_open=on_open) as vehicle:
-        metrics.update(flavour=vehicle.flavour.value, system_id=vehicle.target[0])
-        if vehicle.kind is not inputs.vehicle:
-            raise RunInputError(f"--vehicle {inputs.vehicle.value}: the autopilot at "
-                                f"{inputs.url} is a {vehicle.kind.value}")
+    link = inputs.link
+    assert link is not None
+    async with open_vehicle(inputs.url, link.vehicle_settings(outputs.tlog_part),
+                            on_open=on_open) as vehicle:
+        metrics.update(flavour=vehicle.flavour.value, system_id=vehicle.target[0],
+                       signed=link.signing_key is not None)
+        link.check(vehicle, inputs.vehicle)
         print(f"companion run: {vehicle.kind.value} ({vehicle.flavour.value}, system "
               f"{vehicle.target[0]}, {vehicle.mode}) on {inputs.url}: {_what(inputs)}",
               flush=True)
@@ -431,21 +534,32 @@ async def _session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
             outputs.on_state(msg)
 
         runner_settings = RunnerSettings(max_job_s=inputs.max_time_s)
-        with vehicle.link.listen(["HEARTBEAT"], modes.on_heartbeat, source=vehicle.target):
+        with vehicle.link.listen(["HEARTBEAT"], modes.on_heartbeat, source=vehicle.target), \
+                RunLog(vehicle, link.status_hz).running() as log:
+            log.event("connected", vehicle=vehicle.kind.value, flavour=vehicle.flavour.value,
+                      system=vehicle.target[0], mode=vehicle.mode, armed=vehicle.armed,
+                      url=inputs.url, signed=link.signing_key is not None, job=metrics["job"])
+            log.set_phase("running")  # the mission job names its own steps
             try:
                 async with OffboardRunner(vehicle, runner_settings, on_state=on_state) as runner:
                     try:
-                        report = await _job(inputs, vehicle, runner, outputs)
+                        report = await _job(inputs, vehicle, runner, outputs, log)
                     finally:
                         record_runner(metrics, runner)
+                log.event("end", outcome=report.outcome.value, reason=report.reason,
+                          **log.status_fields())
             finally:
                 metrics["mode_changes"] = modes.changes
-                link_stats = vehicle.link.stats
-                metrics["link"] = {"messages_in": link_stats.messages_in,
-                                   "messages_out": link_stats.messages_out,
-                                   "send_drops": link_stats.send_drops,
-                                   "parse_errors": link_stats.parse_errors}
+                record_link(metrics, vehicle.link)
     return report
+
+
+def record_link(metrics: dict[str, Any], link: Link) -> None:
+    """The link's counters, into a run's metrics."""
+    stats = link.stats
+    metrics["link"] = {"messages_in": stats.messages_in, "messages_out": stats.messages_out,
+                       "send_drops": stats.send_drops, "parse_errors": stats.parse_errors,
+                       "signing_rejects": stats.signing_rejects}
 
 
 def print_listening(link: Link) -> None:
@@ -534,7 +648,7 @@ async def _run_session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, An
         return 1, str(exc)
     except ProtocolError as exc:  # the vehicle refused or did not answer a command
         return 1, f"the vehicle did not do as asked: {exc}"
-    except SurveyJobError as exc:  # the mission on board is no survey this job can fly
+    except (SurveyJobError, MissionJobError) as exc:  # the mission on board cannot be flown
         raise RunInputError(f"the mission: {exc}") from None
     except RoverRouteMismatch as exc:  # --route does not start where the rover is
         raise RunInputError(str(exc)) from None
@@ -552,7 +666,8 @@ async def _run_session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, An
     elif isinstance(report, MissionReport):
         metrics["mission"].update(items_sent=report.items_sent, last_seq=report.last_seq,
                                   reached=list(report.reached), mode=report.mission_mode,
-                                  started_s=report.started_s, ended_s=report.ended_s)
+                                  started_s=report.started_s, ended_s=report.ended_s,
+                                  resumed_at=report.resumed_at)
     if report.outcome is JobOutcome.DONE:
         return 0, report.reason
     return 1, report.reason
@@ -595,6 +710,7 @@ def check_args(args: argparse.Namespace) -> None:
     """What `companion run` checks before connecting, for any job (a campaign asks it whether
     this build runs a command line): RunInputError, or a file's own error, naming the first
     problem."""
+    resolve(args)
     if _copter_map_job(args):
         from companion.jobs.copter_run import copter_settings  # imports this module
 
@@ -605,6 +721,11 @@ def check_args(args: argparse.Namespace) -> None:
 
 def run_command(args: argparse.Namespace) -> int:
     """`companion run`; returns the exit status (see the module docstring)."""
+    try:
+        resolve(args)  # the --config file, the defaults, the link's settings and signing key
+    except (RunInputError, ConfigError) as exc:
+        print(f"companion run: {exc}", file=sys.stderr)
+        return 2
     if _copter_map_job(args):
         from companion.jobs.copter_run import run_copter_map  # imports this module
 
@@ -613,7 +734,7 @@ def run_command(args: argparse.Namespace) -> int:
         inputs = _inputs(args)
         outputs = _Outputs(inputs.out, CONTROL_COLUMNS if inputs.vehicle is VehicleKind.PLANE
                            else (), stream_csv=inputs.rover is None)
-    except (RunInputError, MissionIoError, MissionJobError, PlanningError,
+    except (RunInputError, ConfigError, MissionIoError, MissionJobError, PlanningError,
             RouteFileError) as exc:
         print(f"companion run: {exc}", file=sys.stderr)
         return 2
@@ -628,7 +749,8 @@ def run_command(args: argparse.Namespace) -> int:
         "durations": {"wall_s": 0.0, "vehicle_s": 0.0}, "mode_changes": [],
     }
     if inputs.rover is None:
-        metrics["mission"] = {"file": inputs.mission_path}
+        metrics["mission"] = {"file": inputs.mission_path,
+                              "source": "file" if inputs.mission_path else ON_BOARD}
     result: list[JobResult] = []
 
     def rover_outputs() -> None:

@@ -39,7 +39,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import VehicleError, VehicleTimeoutError
 from mission_io.errors import LinkTimeoutError
-from mission_io.link import Heartbeat, Link, LinkSettings, open_link
+from mission_io.link import RADIO_UNSIGNED_TYPES, Heartbeat, Link, LinkSettings, open_link
 from mission_io.mission import CMD_NAV_WAYPOINT, Mission, MissionItem, MissionType
 from mission_io.modes import Flavour, ModeTable, VehicleKind, mode_table, set_mode_params
 from mission_io.protocol import (
@@ -86,6 +86,8 @@ class VehicleSettings:
     - `quiet_after_s`: no HEARTBEAT for this long = the link is quiet.
     - `confirm_timeout_s`: for the heartbeat to show a mode or arming state asked for.
     - `tlog_path`: record every message sent and received.
+    - `signing_key`: MAVLink 2 signing (32 bytes): sign everything sent, refuse what is not
+      signed with it (but RADIO_STATUS, which a SiK radio injects unsigned).
     """
 
     system_id: int = 255
@@ -96,6 +98,7 @@ class VehicleSettings:
     confirm_timeout_s: float = 3.0
     heartbeat_rate_hz: float = 1.0
     tlog_path: str | None = None
+    signing_key: bytes | None = None
     command_timing: CommandTiming = field(default_factory=CommandTiming)
     mission_timing: ProtocolTiming = field(default_factory=ProtocolTiming)
 
@@ -112,6 +115,9 @@ class VehicleSettings:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise VehicleError(f"{name} must be > 0, got {value!r}")
+        if self.signing_key is not None and (not isinstance(self.signing_key, bytes)
+                                             or len(self.signing_key) != 32):
+            raise VehicleError("signing_key must be 32 bytes")
         if not (math.isfinite(self.heartbeat_rate_hz) and self.heartbeat_rate_hz > 0):
             raise VehicleError(f"heartbeat_rate_hz must be > 0, got {self.heartbeat_rate_hz!r}")
 
@@ -510,7 +516,9 @@ async def open_vehicle(url: str, settings: VehicleSettings | None = None, *,
         system_id=settings.system_id, component_id=settings.component_id,
         heartbeat_rate_hz=settings.heartbeat_rate_hz,
         heartbeat=Heartbeat(mav_type=mavlink.MAV_TYPE_ONBOARD_CONTROLLER),
-        tlog_path=settings.tlog_path)
+        tlog_path=settings.tlog_path, signing_key=settings.signing_key,
+        allow_unsigned_types=RADIO_UNSIGNED_TYPES if settings.signing_key is not None
+        else frozenset())
     cache = _Cache()
     async with open_link(url, link_settings) as link:
         # the cache listens before anything is heard: the first states are kept too

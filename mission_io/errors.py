@@ -40,6 +40,10 @@ class LinkError(MissionIoError, ConnectionError):
     """A MAVLink endpoint that cannot be opened, or a bad connection string."""
 
 
+class SigningKeyError(MissionIoError, ValueError):
+    """A MAVLink 2 signing key file that cannot be read or holds no key (says which file)."""
+
+
 class LinkTimeoutError(LinkError, TimeoutError):
     """A wait on a MAVLink link (e.g. for a HEARTBEAT) that ran past its deadline."""
 

@@ -4,8 +4,13 @@
          [--home LAT,LON,ALT[,HEADING]] [--wind SPEED,DIR --turbulence SIGMA]
          [--terrain FILE|parcel-f]
          [--speedup K | --lockstep [--spin-ms MS]] [--clock-group HOST:PORT]
-         [--seed N] [--record run.tlog] [--param NAME=VALUE ...]
+         [--seed N] [--record run.tlog] [--param NAME=VALUE ...] [--signing-key FILE]
     sitl clock-group --members N [--listen HOST:PORT] ...   (see sitl.clockgroup.cli)
+
+With --signing-key (a file of 32 bytes, or 64 hex digits) it speaks MAVLink 2 signed, as an
+ArduPilot with signing set up: everything it sends is signed, and a frame that is not signed
+with that key (an unsigned command, a wrong key, a replay) is refused — it has no effect — and
+logged on stderr (the first of each kind and sender; the stop line gives the count).
 
 With --clock-group the vehicle steps one simulated time together with the other members of the
 group that `sitl clock-group` coordinates (docs/architecture.md, "One time for several
@@ -30,8 +35,8 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from mission_io.cliargs import attach_negative_values
-from mission_io.errors import LinkError
-from mission_io.link import Endpoint, parse_url
+from mission_io.errors import LinkError, SigningKeyError
+from mission_io.link import Endpoint, describe_frame, parse_url, read_signing_key
 from sitl.autopilot.core import Autopilot, AutopilotSettings
 from sitl.autopilot.endpoint import RunResult, run_autopilot
 from sitl.autopilot.modes import Flavour, VehicleKind
@@ -120,6 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--record", metavar="FILE.tlog")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="initial parameter value (repeatable)")
+    parser.add_argument("--signing-key", metavar="FILE",
+                        help="MAVLink 2 signing: refuse what is not signed with this key "
+                             "(a file of 32 bytes, or 64 hex digits)")
     return parser
 
 
@@ -201,6 +209,36 @@ def describe(settings: AutopilotSettings, url: str,
             f"{settings.system_id}, {where} ({pace})")
 
 
+def signing_key_from_args(args: argparse.Namespace) -> bytes | None:
+    if args.signing_key is None:
+        return None
+    try:
+        return read_signing_key(args.signing_key)
+    except SigningKeyError as exc:
+        raise UsageError(f"--signing-key: {exc}") from None
+
+
+class Refusals:
+    """Frames refused for their signature: the first of each kind and sender logged on stderr
+    (at most `MAX_LOGGED` kinds, so a chatty unsigned peer cannot flood it), all counted."""
+
+    MAX_LOGGED = 20
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._seen: set[str] = set()
+
+    def __call__(self, frame: bytes) -> None:
+        self.count += 1
+        what = describe_frame(frame)
+        if what in self._seen or len(self._seen) > self.MAX_LOGGED:
+            return
+        self._seen.add(what)
+        tail = ("" if len(self._seen) <= self.MAX_LOGGED
+                else "; further kinds are counted, not logged")
+        print(f"sitl: refused {what}: signing is on{tail}", file=sys.stderr, flush=True)
+
+
 def clock_group_from_args(args: argparse.Namespace) -> tuple[str, int] | None:
     if args.clock_group is None:
         return None
@@ -211,7 +249,8 @@ def clock_group_from_args(args: argparse.Namespace) -> tuple[str, int] | None:
 
 
 async def _run(ap: Autopilot, url: str, record: str | None,
-               group: tuple[str, int] | None = None) -> RunResult | None:
+               group: tuple[str, int] | None = None, signing_key: bytes | None = None,
+               refusals: Refusals | None = None) -> RunResult | None:
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
     assert task is not None
@@ -227,7 +266,8 @@ async def _run(ap: Autopilot, url: str, record: str | None,
     result: RunResult | None = None
     try:
         result = await run_autopilot(
-            ap, url, tlog_path=record, clock_group=group,
+            ap, url, tlog_path=record, clock_group=group, signing_key=signing_key,
+            on_signing_reject=refusals,
             on_ready=lambda link: print(describe(ap.settings, url, link.local_address),
                                         flush=True))
     except asyncio.CancelledError:
@@ -248,12 +288,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parse_args(argv)
         settings = settings_from_args(args)
         group = clock_group_from_args(args)
+        signing_key = signing_key_from_args(args)
         ap = Autopilot(settings)
     except (UsageError, SitlError, ValueError, OSError) as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2
+    refusals = Refusals()
     try:
-        asyncio.run(_run(ap, args.connect, args.record, group))
+        asyncio.run(_run(ap, args.connect, args.record, group, signing_key, refusals))
     except (LinkError, ClockGroupError) as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2
@@ -266,7 +308,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     with contextlib.suppress(Exception):
         sim = ap.clock.time_s
         print(f"sitl: stopped after {sim:.1f} s simulated"
-              + (", vehicle crashed" if ap.crashed else ""), flush=True)
+              + (", vehicle crashed" if ap.crashed else "")
+              + (f", {refusals.count} frame(s) refused for their signature"
+                 if signing_key is not None else ""), flush=True)
     return 1 if ap.crashed else 0
 
 

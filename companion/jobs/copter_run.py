@@ -46,9 +46,10 @@ from companion.run import (
     execute,
     print_listening,
     record_runner,
+    resolve,
 )
 from companion.services.offboard import JobOutcome, OffboardRunner, RunnerSettings
-from companion.vehicle import VehicleSettings, open_vehicle
+from companion.vehicle import open_vehicle
 from mission_io.errors import LinkError, ProtocolError
 from mission_io.link import parse_url
 from mission_io.modes import VehicleKind
@@ -158,17 +159,14 @@ def _pictures(report: CopterReport) -> dict[str, bytes]:
 
 async def _session(args: argparse.Namespace, settings: CopterJobSettings,
                    outputs: _Outputs, metrics: dict[str, Any]) -> tuple[int, str]:
-    vs = VehicleSettings(connect_timeout_s=args.timeout_s,
-                         tlog_path=os.fspath(outputs.tlog_part)
-                         if outputs.tlog_part is not None else None)
+    link = resolve(args)  # signing, rates, the flavour asked for (companion.run)
+    vs = link.vehicle_settings(outputs.tlog_part)
 
     report: CopterReport | None = None
     try:
         async with open_vehicle(args.connect, vs, on_open=print_listening) as vehicle:
             metrics.update(flavour=vehicle.flavour.value, system_id=vehicle.target[0])
-            if vehicle.kind is not VehicleKind.COPTER:
-                raise RunInputError(f"--vehicle copter: the autopilot at {args.connect} is a "
-                                    f"{vehicle.kind.value}")
+            link.check(vehicle, VehicleKind.COPTER)
             print(f"companion run: copter ({vehicle.flavour.value}, system "
                   f"{vehicle.target[0]}, {vehicle.mode}) on {args.connect}: planning the "
                   f"in-row flight through {args.map} from its home", flush=True)

@@ -6,6 +6,12 @@ plane's AUTO baseline the TRMPC is compared with). Everything it sends goes insi
 simulated instant in every run; meanwhile the runner answers every state stamp-only, so the
 whole flight, take-off to landing, stays in lockstep.
 
+The mission is a file's (uploaded), or the one already on the autopilot (`mission` None:
+downloaded, so an operator can plan it in Mission Planner or QGroundControl). Restarted while
+the vehicle is already flying its mission (armed, in the mission mode), the job changes
+nothing: it downloads the mission, checks it is the one it was given (if any), and watches it
+on from MISSION_CURRENT — no upload, no arming, no new start, so no item is flown twice.
+
 Done when the last item was reached (MISSION_ITEM_REACHED), and for a mission that ends in a
 landing (NAV_LAND, or NAV_RETURN_TO_LAUNCH for a copter, which lands) once the vehicle is down
 and disarmed — the vehicle is in the autopilot's hands throughout. Aborted, with the reason, if
@@ -19,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,6 +58,8 @@ class MissionReport:
     mission_mode: str
     started_s: float | None
     ended_s: float | None
+    #: the item the vehicle was flying when the job took over a mission already under way
+    resumed_at: int | None = None
 
 
 def mission_mode(vehicle: Vehicle) -> str:
@@ -157,31 +166,93 @@ class _Watch:
         return f"mission flown to its last item ({self.last_seq}){tail}"
 
 
-async def fly_mission(vehicle: Vehicle, runner: OffboardRunner, mission: Mission, *,
-                      max_duration_s: float = 3600.0) -> MissionReport:
-    """Upload `mission`, arm, fly it in the autopilot's mission mode, and wait for its end
-    (see the module docstring). Commands the vehicle refuses raise `CommandError` (with the
-    vehicle's reason); everything after the start ends in a `MissionReport`."""
-    if not mission.body:
+def _wire(vehicle: Vehicle, mission: Mission) -> Mission:
+    """`mission` numbered as the vehicle numbers it (PX4: no home item; ArduPilot: home 0)."""
+    return mission.to_px4() if vehicle.flavour is Flavour.PX4 else mission.to_ardupilot()
+
+
+def same_mission(ours: Mission, theirs: Mission) -> bool:
+    """Whether two wire missions are the same flight: the same commands and frames in the same
+    order at the same places (degE7 lat/lon within 1, as a transfer truncates; 1 cm in
+    altitude; float32 parameters). ArduPilot's home row (seq 0), which it rewrites, is not
+    compared."""
+    if len(ours.items) != len(theirs.items):
+        return False
+    skip = 1 if ours.home_at_seq0 else 0
+    for a, b in zip(ours.items[skip:], theirs.items[skip:], strict=True):
+        if (a.command, a.frame) != (b.command, b.frame):
+            return False
+        if abs(a.x - b.x) > 2e-7 or abs(a.y - b.y) > 2e-7 or abs(a.z - b.z) > 0.01:
+            return False
+        for p, q in ((a.param1, b.param1), (a.param2, b.param2), (a.param3, b.param3),
+                     (a.param4, b.param4)):
+            if not (p == q or (math.isnan(p) and math.isnan(q))
+                    or abs(p - q) <= 1e-6 * max(1.0, abs(p))):
+                return False
+    return True
+
+
+async def fly_mission(vehicle: Vehicle, runner: OffboardRunner, mission: Mission | None, *,
+                      max_duration_s: float = 3600.0,
+                      on_phase: Callable[[str], None] | None = None) -> MissionReport:
+    """Upload `mission` (None: download the one on board), arm, fly it in the autopilot's
+    mission mode, and wait for its end; or, when the vehicle is already flying its mission,
+    go on watching it from MISSION_CURRENT (see the module docstring). `on_phase` hears each
+    step's name (downloading, uploading, arming, starting, flying, resumed). Commands the
+    vehicle refuses raise `CommandError` (with the vehicle's reason); a mission with nothing
+    to fly, `MissionJobError`; everything after the start ends in a `MissionReport`."""
+    if mission is not None and not mission.body:
         raise MissionJobError("the mission has no items to fly")
     if not (math.isfinite(max_duration_s) and max_duration_s > 0):
         raise MissionJobError(f"max_duration_s must be > 0, got {max_duration_s!r}")
+    phase = on_phase if on_phase is not None else (lambda _name: None)
     loop = asyncio.get_running_loop()
     finished: asyncio.Future[tuple[JobOutcome, str]] = loop.create_future()
     mode = mission_mode(vehicle)
+    mode_number = vehicle.modes.number(mode)
     types = ["MISSION_ITEM_REACHED", "MISSION_CURRENT", "HEARTBEAT", "STATUSTEXT",
              STATE_MESSAGE]
+    resumed_at: int | None = None
     with contextlib.ExitStack() as stack:
         async with runner.hold():
-            wire = await vehicle.upload_mission(mission)
-            if vehicle.flavour is Flavour.ARDUPILOT and vehicle.kind is VehicleKind.COPTER:
-                await vehicle.set_mode("GUIDED")  # ArduCopter does not arm in AUTO
-            await vehicle.arm()
-            watch = _Watch(vehicle, wire, vehicle.modes.number(mode), max_duration_s, finished)
+            under_way = vehicle.armed and vehicle.custom_mode == mode_number
+            if mission is None or under_way:
+                phase("downloading")
+                on_board = await vehicle.download_mission()
+                if not on_board.body:
+                    raise MissionJobError("the mission on the autopilot has no items to fly")
+                wire = _wire(vehicle, on_board)
+                if under_way and mission is not None and not same_mission(
+                        _wire(vehicle, mission), wire):
+                    return MissionReport(
+                        JobOutcome.ABORTED, "the vehicle is already flying another mission "
+                        "than the one given: left as it is", 0, len(wire.items) - 1, (), mode,
+                        None, None)
+            else:
+                phase("uploading")
+                wire = await vehicle.upload_mission(mission)
+            watch = _Watch(vehicle, wire, mode_number, max_duration_s, finished)
+            if under_way:
+                current = vehicle.latest("MISSION_CURRENT")
+                if current is None:
+                    current = await vehicle.link.wait_message(
+                        ["MISSION_CURRENT"], source=vehicle.target,
+                        timeout_s=vehicle.settings.quiet_after_s)
+                resumed_at = int(current.seq)
+                watch.current = resumed_at
+                watch.started = True
+            else:
+                if vehicle.flavour is Flavour.ARDUPILOT and vehicle.kind is VehicleKind.COPTER:
+                    await vehicle.set_mode("GUIDED")  # ArduCopter does not arm in AUTO
+                phase("arming")
+                await vehicle.arm()
             stack.enter_context(vehicle.link.listen(types, watch.on_message,
                                                     source=vehicle.target))
             stack.callback(vehicle.add_quiet_callback(watch.on_quiet))
-            await vehicle.start_mission()
+            if not under_way:
+                phase("starting")
+                await vehicle.start_mission()
+        phase("flying" if resumed_at is None else f"resumed at item {resumed_at}")
         # the flight's own watchers end it; the wall-clock bound is a backstop
         bound_s = 2 * max_duration_s + 60.0
         try:
@@ -192,8 +263,9 @@ async def fly_mission(vehicle: Vehicle, runner: OffboardRunner, mission: Mission
             if not finished.done():
                 finished.cancel()
     outcome, reason = finished.result()
-    return MissionReport(outcome, reason, len(wire.items), watch.last_seq, tuple(watch.reached),
-                         mode, _seconds(watch.first_usec), _seconds(watch.ended_usec))
+    return MissionReport(outcome, reason, 0 if mission is None or resumed_at is not None
+                         else len(wire.items), watch.last_seq, tuple(watch.reached), mode,
+                         _seconds(watch.first_usec), _seconds(watch.ended_usec), resumed_at)
 
 
 def _seconds(usec: int | None) -> float | None:

@@ -22,12 +22,20 @@ from mission_io.link.codec import MAVLinkMessage
 from mission_io.link.link import Link, open_link
 from mission_io.link.port import Address
 from mission_io.link.settings import Heartbeat, LinkSettings
+from mission_io.link.signing import (
+    KEY_BYTES,
+    RADIO_UNSIGNED_TYPES,
+    describe_frame,
+    read_signing_key,
+)
 from mission_io.link.status import LinkStats, PeerInfo
 from mission_io.link.subscription import OverflowPolicy, Subscription
 from mission_io.link.urls import DEFAULT_BAUD, Endpoint, EndpointKind, parse_url
 
 __all__ = [
     "DEFAULT_BAUD",
+    "KEY_BYTES",
+    "RADIO_UNSIGNED_TYPES",
     "Address",
     "Endpoint",
     "EndpointKind",
@@ -39,6 +47,8 @@ __all__ = [
     "OverflowPolicy",
     "PeerInfo",
     "Subscription",
+    "describe_frame",
     "open_link",
     "parse_url",
+    "read_signing_key",
 ]

@@ -71,6 +71,7 @@ class Link:
         self._closed = False
         self._batch: list[bytes] | None = None  # collecting for send_many
         self._signing = settings.signing_key is not None
+        self._on_signing_reject = settings.on_signing_reject
         if settings.signing_key is not None:
             enable_signing(self.mav, settings.signing_key, settings.signing_link_id,
                            settings.allow_unsigned, settings.allow_unsigned_types)
@@ -288,6 +289,8 @@ class Link:
             if msg_type == "BAD_DATA":
                 if msg.reason == INVALID_SIGNATURE:
                     stats.signing_rejects += 1
+                    if self._on_signing_reject is not None:
+                        self._on_signing_reject(bytes(msg.data))
                 else:
                     stats.parse_errors += 1
                 continue

@@ -51,7 +51,9 @@ class LinkSettings:
     - `signing_key`: 32-byte MAVLink 2 signing key; when set we sign everything we send and
       reject unsigned or badly signed frames except those `allow_unsigned` (all) or
       `allow_unsigned_types` (by name, e.g. ``{"RADIO_STATUS"}`` from a SiK radio) let through.
-      `signing_link_id` goes into our signatures.
+      `signing_link_id` goes into our signatures. `on_signing_reject(frame)` is called with
+      each rejected frame's bytes (`signing.describe_frame` says what it was), in the receive
+      callback: for a log line, so keep it short.
     - `tlog_path`: record every message sent and received (overwritten if it exists).
     - `tlog_clock_us`: the time each tlog record is stamped with, microseconds since the Unix
       epoch; None (the default): the wall clock. A simulator in a clock group stamps with its
@@ -75,6 +77,7 @@ class LinkSettings:
     signing_link_id: int = 0
     allow_unsigned: bool = False
     allow_unsigned_types: frozenset[str] = frozenset()
+    on_signing_reject: Callable[[bytes], None] | None = None
     tlog_path: str | None = None
     tlog_clock_us: Callable[[], int] | None = None
     promiscuous: bool = False
@@ -109,6 +112,9 @@ class LinkSettings:
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
+        if self.on_signing_reject is not None and not callable(self.on_signing_reject):
+            raise ValueError(f"on_signing_reject must be callable or None, got "
+                             f"{self.on_signing_reject!r}")
         if self.tlog_clock_us is not None and not callable(self.tlog_clock_us):
             raise ValueError(f"tlog_clock_us must be callable or None, got {self.tlog_clock_us!r}")
         if not math.isfinite(self.spin_s) or not 0 <= self.spin_s <= 1.0:

@@ -17,15 +17,57 @@ like a replay; our parsers use `check_signature`, the same rules in the safe ord
 from __future__ import annotations
 
 import hashlib
+import os
+import string
 import struct
 import time
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from mission_io.errors import SigningKeyError
+
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z, MAVLink signing's epoch
 _SIGNATURE_TIMESTAMP = struct.Struct("<IH")
 _NEW_STREAM_LAG = 6000 * 1000  # 60 s in 10 µs units: how far behind a new stream may start
+
+
+KEY_BYTES = 32  # the MAVLink 2 secret key (mavlink.io, "Message Signing")
+#: what a SiK radio injects unsigned into the stream; ArduPilot accepts it unsigned too
+RADIO_UNSIGNED_TYPES = frozenset({"RADIO_STATUS"})
+
+
+def read_signing_key(path: str | os.PathLike[str]) -> bytes:
+    """The 32-byte key in the file at `path`: exactly 32 bytes, or 64 hexadecimal digits
+    (surrounding whitespace allowed). `SigningKeyError` (one line naming the file) otherwise."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(4096)
+    except OSError as exc:
+        raise SigningKeyError(f"signing key {os.fspath(path)}: cannot read: "
+                              f"{exc.strerror or exc}") from None
+    if len(data) == KEY_BYTES:
+        return data
+    text = data.strip()
+    if len(text) == 2 * KEY_BYTES and all(chr(c) in string.hexdigits for c in text):
+        return bytes.fromhex(text.decode())
+    raise SigningKeyError(f"signing key {os.fspath(path)}: expected {KEY_BYTES} bytes or "
+                          f"{2 * KEY_BYTES} hex digits, found {len(data)} bytes")
+
+
+def describe_frame(frame: bytes) -> str:
+    """What a rejected frame was, for a log line: its message type, sender and whether it was
+    signed (``COMMAND_LONG from 255:190, unsigned``); from the header alone."""
+    if len(frame) >= 10 and frame[0] == mavlink2.PROTOCOL_MARKER_V2:
+        msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        system, component, signed = frame[5], frame[6], bool(frame[2] & 1)
+    elif len(frame) >= 6 and frame[0] == mavlink2.PROTOCOL_MARKER_V1:
+        msg_id, system, component, signed = frame[5], frame[3], frame[4], False
+    else:
+        return "an unreadable frame"
+    cls = mavlink2.mavlink_map.get(msg_id)
+    name = cls.msgname if cls is not None else f"message {msg_id}"
+    return f"{name} from {system}:{component}, {'badly signed' if signed else 'unsigned'}"
 
 
 def signing_now() -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 from dataclasses import dataclass
 from typing import Literal
 
@@ -74,6 +75,20 @@ class Endpoint:
 
     def __str__(self) -> str:
         return self.url
+
+    @property
+    def is_loopback(self) -> bool:
+        """Whether the link stays on this machine: a network endpoint whose host is a loopback
+        address or ``localhost``. A listener on 0.0.0.0 or ``::`` (every interface), any other
+        host name (not resolved: it may be another machine) and a serial port are not."""
+        if self.kind == "serial":
+            return False
+        if self.host.lower() == "localhost":
+            return True
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False
 
 
 def parse_url(url: str) -> Endpoint:

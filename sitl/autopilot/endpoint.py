@@ -29,7 +29,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mission_io.link import Heartbeat, Link, LinkSettings, open_link
+from mission_io.link import RADIO_UNSIGNED_TYPES, Heartbeat, Link, LinkSettings, open_link
 from mission_io.protocol.common import MISSION_MESSAGE_TYPES, Message
 from mission_io.protocol.drivers import ServerTimer
 from sitl.autopilot.core import Autopilot
@@ -61,23 +61,38 @@ def simulated_unix_us(ap: Autopilot) -> int:
 
 
 def link_settings_for(ap: Autopilot, tlog_path: str | None = None,
-                      tlog_simulated: bool = False) -> LinkSettings:
-    """The SITL's link settings; `tlog_simulated`: stamp the tlog with simulated time."""
+                      tlog_simulated: bool = False, signing_key: bytes | None = None,
+                      on_signing_reject: Callable[[bytes], None] | None = None
+                      ) -> LinkSettings:
+    """The SITL's link settings; `tlog_simulated`: stamp the tlog with simulated time.
+    With `signing_key` it signs what it sends and refuses every frame not signed with that
+    key (a command has no effect; `on_signing_reject` hears of each), except RADIO_STATUS,
+    which ArduPilot also takes unsigned from a SiK radio (GCS_Signing.cpp)."""
     return LinkSettings(system_id=ap.system_id, component_id=ap.component_id,
                         heartbeat=Heartbeat(**ap.heartbeat_fields(), mavlink_version=3),
                         tlog_path=tlog_path,
                         tlog_clock_us=(lambda: simulated_unix_us(ap)) if tlog_simulated
-                        else None)
+                        else None,
+                        signing_key=signing_key,
+                        allow_unsigned_types=RADIO_UNSIGNED_TYPES if signing_key is not None
+                        else frozenset(),
+                        on_signing_reject=on_signing_reject)
 
 
 async def run_autopilot(ap: Autopilot, url: str, *, tlog_path: str | None = None,
                         on_ready: Callable[[Link], None] | None = None,
                         until: Callable[[Autopilot], bool] | None = None,
-                        clock_group: tuple[str, int] | None = None) -> RunResult:
+                        clock_group: tuple[str, int] | None = None,
+                        signing_key: bytes | None = None,
+                        on_signing_reject: Callable[[bytes], None] | None = None
+                        ) -> RunResult:
     """Run `ap` on a link to `url` until cancelled (or until `until(ap)` holds, checked
-    every step), in the clock group at `clock_group` (HOST, PORT) if given. Opening errors
-    raise `LinkError`; a group that cannot be joined, `ClockGroupError`."""
-    async with open_link(url, link_settings_for(ap, tlog_path, clock_group is not None)) as link:
+    every step), in the clock group at `clock_group` (HOST, PORT) if given, signing with
+    `signing_key` if given (`link_settings_for`). Opening errors raise `LinkError`; a group
+    that cannot be joined, `ClockGroupError`."""
+    settings = link_settings_for(ap, tlog_path, clock_group is not None, signing_key,
+                                 on_signing_reject)
+    async with open_link(url, settings) as link:
         if clock_group is None:
             return await serve(ap, link, on_ready=on_ready, until=until)
         async with open_member(clock_group, ap.system_id, ap.settings.vehicle.value,
