@@ -6,7 +6,9 @@ policy of `companion run` (on off loopback unless disabled, the key from a file)
 from __future__ import annotations
 
 import asyncio
+import json
 import os
+import re
 import selectors
 import signal
 import subprocess
@@ -17,12 +19,19 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from daemon_support import (
+    start_companion,
+    start_sitl,
+    stop,
+    tlog_messages,
+    write_square_mission,
+)
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.cli import _parser
 from companion.run import RunInputError, resolve
-from conftest import port_in_line
+from conftest import listening_port, port_in_line
 from mission_io.errors import SigningKeyError
 from mission_io.link import (
     LinkSettings,
@@ -237,3 +246,68 @@ def test_sitl_signing_key_errors_are_one_line(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert done.stderr.strip() == (f"sitl: error: --signing-key: signing key {bad}: expected 32 "
                                    "bytes or 64 hex digits, found 9 bytes")
+
+
+# --- the daemon and the SITL, both signing -------------------------------------------------
+
+def test_a_signed_companion_flies_a_signed_sitl(tmp_path: Path) -> None:
+    key = key_file(tmp_path)
+    mission = write_square_mission(tmp_path / "square.waypoints", side_m=15.0)
+    sitl, port = start_sitl("--vehicle", "copter", "--autopilot", "ardupilot", "--connect",
+                            "udpin:127.0.0.1:0", "--lockstep", "--signing-key", str(key))
+    out = tmp_path / "signed"
+    try:
+        signed = start_companion("--vehicle", "copter", "--connect",
+                                 f"udpout:127.0.0.1:{port}", "--mission", str(mission),
+                                 "--timeout", "60", "--signing-key", str(key), "--out",
+                                 str(out))
+        stdout, err = signed.communicate(timeout=600)
+        assert signed.returncode == 0, err
+        assert "companion run: done: mission flown to its last item (6), landed and " \
+               "disarmed" in stdout
+    finally:
+        _, sitl_err = stop(sitl)
+    assert "refused" not in sitl_err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["signed"] is True and metrics["link"]["signing_rejects"] == 0
+    assert metrics["mission"]["reached"] == [1, 2, 3, 4, 5, 6]
+    # what we sent, signed: every frame from us (255) in our tlog carries a signature
+    ours = [m for m in tlog_messages(out / "run.tlog", ["HEARTBEAT", "MISSION_COUNT",
+                                                         "COMMAND_LONG", "SYSTEM_TIME"])
+            if m.get_srcSystem() == 255]
+    assert len(ours) > 100 and all(m.get_msgbuf()[2] & 1 for m in ours)
+    # and the daemon's log said so, in key=value lines
+    assert re.search(r"^companion run: event=connected vehicle=copter flavour=ardupilot "
+                     r"system=1 .* signed=1 job=mission$", err, re.M), err
+    assert re.search(r"^companion run: event=end outcome=done ", err, re.M)
+    assert re.search(r"^companion run: event=status t_s=\S+ phase=flying mode=AUTO armed=1 "
+                     r"item=\d(?:/7)? north_m=\S+ east_m=\S+ up_m=\S+ errors=0 signing_rejects=0 "
+                     r"parse_errors=0$", err, re.M), err
+
+
+def test_an_unsigned_companion_is_refused_by_a_signing_sitl(tmp_path: Path) -> None:
+    """It hears the SITL (it holds no key, so it checks nothing), but nothing it says counts:
+    its commands go unanswered, and the SITL says why."""
+    mission = write_square_mission(tmp_path / "square.waypoints", side_m=15.0)
+    companion = start_companion("--vehicle", "copter", "--connect", "udpin:127.0.0.1:0",
+                                "--mission", str(mission), "--timeout", "60", "--out",
+                                str(tmp_path / "out"))
+    sitl = None
+    try:
+        port = listening_port(companion, timeout_s=120)
+        sitl, _ = start_sitl("--vehicle", "copter", "--autopilot", "ardupilot", "--connect",
+                             f"udpout:127.0.0.1:{port}", "--lockstep", "--signing-key",
+                             str(key_file(tmp_path)))
+        _, err = companion.communicate(timeout=300)
+    finally:
+        if companion.poll() is None:
+            companion.kill()
+        sitl_out, sitl_err = stop(sitl) if sitl is not None else ("", "")
+    assert companion.returncode == 1, err
+    assert "companion run: aborted: the vehicle did not do as asked" in err
+    # its first command (the state stream's rate) already: no effect, and logged
+    assert "sitl: refused COMMAND_LONG from 255:191, unsigned: signing is on" in sitl_err
+    assert re.search(r", [1-9]\d* frame\(s\) refused for their signature$", sitl_out.strip())
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["signed"] is False and metrics["outcome"] == "aborted"
+    assert metrics["mode_changes"][-1]["armed"] is False  # it never armed

@@ -31,9 +31,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.errors import CompanionError
+from companion.errors import CompanionError, VehicleTimeoutError
 from companion.services.offboard import STATE_MESSAGE, JobOutcome, OffboardRunner
 from companion.vehicle import Vehicle
+from mission_io.errors import LinkTimeoutError
 from mission_io.mission import Mission
 from mission_io.modes import Flavour, VehicleKind
 
@@ -213,9 +214,18 @@ async def fly_mission(vehicle: Vehicle, runner: OffboardRunner, mission: Mission
     types = ["MISSION_ITEM_REACHED", "MISSION_CURRENT", "HEARTBEAT", "STATUSTEXT",
              STATE_MESSAGE]
     resumed_at: int | None = None
+    under_way = vehicle.armed and vehicle.custom_mode == mode_number
+    if under_way and vehicle.latest("MISSION_CURRENT") is None:
+        # before the hold: a lockstep vehicle's time stands still in it, and MISSION_CURRENT
+        # comes at 1 Hz of that time
+        try:
+            await vehicle.link.wait_message(["MISSION_CURRENT"], source=vehicle.target,
+                                            timeout_s=max(3.0, vehicle.settings.quiet_after_s))
+        except LinkTimeoutError:
+            raise VehicleTimeoutError("the vehicle flies its mission but sends no "
+                                      "MISSION_CURRENT: where it is in it is unknown") from None
     with contextlib.ExitStack() as stack:
         async with runner.hold():
-            under_way = vehicle.armed and vehicle.custom_mode == mode_number
             if mission is None or under_way:
                 phase("downloading")
                 on_board = await vehicle.download_mission()
@@ -234,10 +244,7 @@ async def fly_mission(vehicle: Vehicle, runner: OffboardRunner, mission: Mission
             watch = _Watch(vehicle, wire, mode_number, max_duration_s, finished)
             if under_way:
                 current = vehicle.latest("MISSION_CURRENT")
-                if current is None:
-                    current = await vehicle.link.wait_message(
-                        ["MISSION_CURRENT"], source=vehicle.target,
-                        timeout_s=vehicle.settings.quiet_after_s)
+                assert current is not None  # waited for above
                 resumed_at = int(current.seq)
                 watch.current = resumed_at
                 watch.started = True
