@@ -192,7 +192,7 @@ def settings_from_args(args: argparse.Namespace) -> AutopilotSettings:
 
 
 def describe(settings: AutopilotSettings, url: str,
-             bound: tuple[str, int] | None = None) -> str:
+             bound: tuple[str, int] | None = None, signed: bool = False) -> str:
     """The line `sitl` prints once its endpoint is open. A listener says `listening on
     KIND:HOST:PORT` with the address it is bound to (`bound`; port 0 on the command line
     becomes the port the OS chose)."""
@@ -206,7 +206,7 @@ def describe(settings: AutopilotSettings, url: str,
     clock = settings.clock
     pace = "lockstep" if clock.mode == "lockstep" else f"speed-up {clock.rate:g}"
     return (f"sitl: {settings.vehicle.value} as {settings.flavour.value}, system "
-            f"{settings.system_id}, {where} ({pace})")
+            f"{settings.system_id}, {where} ({pace}{', signed' if signed else ''})")
 
 
 def signing_key_from_args(args: argparse.Namespace) -> bytes | None:
@@ -268,8 +268,8 @@ async def _run(ap: Autopilot, url: str, record: str | None,
         result = await run_autopilot(
             ap, url, tlog_path=record, clock_group=group, signing_key=signing_key,
             on_signing_reject=refusals,
-            on_ready=lambda link: print(describe(ap.settings, url, link.local_address),
-                                        flush=True))
+            on_ready=lambda link: print(describe(ap.settings, url, link.local_address,
+                                                 signing_key is not None), flush=True))
     except asyncio.CancelledError:
         if not stopping:
             raise

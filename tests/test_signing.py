@@ -193,7 +193,9 @@ def test_a_signing_sitl_refuses_an_unsigned_command_and_obeys_a_signed_one(
     signed = unsigned = None
     try:
         assert proc.stdout is not None and proc.stderr is not None
-        url = f"udpout:127.0.0.1:{port_in_line(read_line(proc.stdout, 30))}"
+        line = read_line(proc.stdout, 60)
+        assert line.rstrip().endswith("(speed-up 1, signed)")
+        url = f"udpout:127.0.0.1:{port_in_line(line)}"
         signed = pymavlink_peer(url, 255, KEY)
         unsigned = pymavlink_peer(url, 250, None)
         signed.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
