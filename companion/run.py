@@ -1,8 +1,16 @@
 """`companion run`: connect to one vehicle, run its job, leave it in the autopilot's hands.
 
-    companion run --vehicle plane|copter|rover4ws --connect URL [--mission FILE] [--map DIR]
-                  [--terrain FILE|parcel-f] [--controller NAME] [--out DIR]
-                  [--timeout S] [--max-time-s S]
+    companion run --vehicle plane|copter|rover4ws --connect URL [--mission FILE|autopilot]
+                  [--map DIR] [--terrain FILE|parcel-f] [--controller NAME] [--out DIR]
+                  [--timeout S] [--max-time-s S] [--flavour ardupilot|px4]
+                  [--signing-key FILE | --no-signing] [--status-hz HZ] [--heartbeat-hz HZ]
+    companion run --config FILE.toml [any flag above, which wins over the file]
+
+As a vehicle's daemon (docs/daemon.md): the settings may come from a TOML file whose keys are
+the options' dests (`companion.config`); MAVLink 2 signing is on for every link that is not
+loopback unless --no-signing (`signing_secret`); once connected it logs key=value events and a
+status line on stderr (`companion.runlog`); `--mission autopilot` flies the mission on board,
+and a mission job that finds its mission under way follows it on from MISSION_CURRENT.
 
 Exit status: 0 when the job is done and the vehicle is back in the autopilot's hands; 1 when
 it was aborted (the reason in one line on stderr); 2 for bad input (one line, no traceback).
@@ -761,5 +769,6 @@ def run_command(args: argparse.Namespace) -> int:
                    rover_outputs)
 
 
-__all__ = ["PLANE_CONTROLLERS", "ROVER_CONTROLLERS", "RunInputError", "add_run_command",
-           "check_args", "execute", "print_listening", "record_runner", "run_command"]
+__all__ = ["ON_BOARD", "PLANE_CONTROLLERS", "ROVER_CONTROLLERS", "LinkInputs", "RunInputError",
+           "add_run_command", "check_args", "execute", "print_listening", "record_link",
+           "record_runner", "resolve", "run_command", "signing_secret"]

@@ -6,9 +6,12 @@ keys at once; `mission = "autopilot"` reaches the jobs that fly a mission."""
 from __future__ import annotations
 
 import argparse
+import threading
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.cli import _parser, main
 from companion.config import ConfigError, defer_defaults, load_config, resolve_args
@@ -173,3 +176,33 @@ def test_mission_autopilot_reaches_the_mission_jobs(tmp_path: Path,
     status, err = run_main(["run", "--vehicle", "copter", "--connect", "udpin:127.0.0.1:0"],
                            capsys)
     assert status == 2 and "or --mission autopilot (the one on board)" in err
+
+
+def test_the_flavour_asked_for_is_checked_against_the_autopilot(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """A PX4 copter answers a daemon configured for ArduPilot: exit 2, one line."""
+    autopilot = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1,
+                                           source_component=1)
+    port = autopilot.port.getsockname()[1]
+    stop = threading.Event()
+
+    def answer() -> None:  # heartbeats to whoever was heard, until told to stop
+        while not stop.is_set():
+            if autopilot.recv_match(blocking=True, timeout=0.2) is not None or \
+                    autopilot.last_address is not None:
+                autopilot.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR,
+                                             mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
+
+    thread = threading.Thread(target=answer, daemon=True)
+    thread.start()
+    try:
+        status, err = run_main(["run", "--vehicle", "copter", "--flavour", "ardupilot",
+                                "--connect", f"udpout:127.0.0.1:{port}", "--mission",
+                                "autopilot", "--status-hz", "0"], capsys)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        autopilot.close()
+    assert status == 2
+    assert err.strip().splitlines()[-1] == (f"companion run: --flavour ardupilot: the "
+                                            f"autopilot at udpout:127.0.0.1:{port} is px4")
