@@ -129,6 +129,12 @@ def add_run_command(subparsers: Any) -> argparse.ArgumentParser:
                         "folder to follow (default: plan from the map)")
     parser.add_argument("--lanes", type=int, metavar="N",
                         help="rover, copter: only the route's first N lanes")
+    parser.add_argument("--work", metavar="FILE",
+                        help="rover, copter: a work order (companion.work/1): the lanes to "
+                        "work, in order")
+    parser.add_argument("--headlands", metavar="HOST:PORT",
+                        help="rover, copter: the headland gate's address (companion field "
+                        "serves it)")
     parser.add_argument("--seed", type=int, default=1, metavar="N",
                         help="rover: the planner's random seed (default 1)")
     parser.add_argument("--return-agl-m", type=float, default=3.0, metavar="M",
@@ -235,6 +241,10 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
         return _rover_inputs(args)
     _check_link_and_times(args)
     plane = args.vehicle == VehicleKind.PLANE.value
+    for name, value in (("--work", args.work), ("--headlands", args.headlands)):
+        if value is not None:
+            raise RunInputError(f"{name} is for the field work through --map (the rover's "
+                                "job, or the copter's without --mission)")
     for name, value in (("--route", args.route), ("--lanes", args.lanes)):
         if value is not None:
             raise RunInputError(f"{name} is for a route through --map (the rover's job, or the "

@@ -41,10 +41,22 @@ from companion.control.copter_setpoints import (
     actuator_control_target,
     attitude_target_via_rates,
 )
+from companion.coop.gate import HeadlandGate, OpenGate
+from companion.coop.work import WorkOrder
 from companion.errors import CompanionError
 from companion.guidance.copter_reference import CopterReferenceSettings
+from companion.jobs.copter_gate import (
+    GateCursor,
+    GateEvent,
+    GateSettings,
+    ReferenceBook,
+    build_book,
+    headlands_in_frame,
+)
 from companion.jobs.copter_plan import CopterPlan, plan_copter_flight
+from companion.planning.cooperative import read_headlands
 from companion.planning.copter import CopterProfile
+from companion.planning.errors import MapFolderError
 from companion.services.offboard import (
     HandBack,
     JobOutcome,
@@ -68,12 +80,14 @@ class CopterJobError(CompanionError, ValueError):
 class CopterJobSettings:
     """- `profile`, `reference`: the route's and the reference's settings;
     - `home_tolerance_m`: the landing counts as at home within this (horizontal);
-    - `disarm_timeout_s`: how long (wall clock) the autopilot may take to disarm."""
+    - `disarm_timeout_s`: how long (wall clock) the autopilot may take to disarm;
+    - `gate`: where and how it holds short of a headland (`copter_gate`)."""
 
     profile: CopterProfile = field(default_factory=CopterProfile)
     reference: CopterReferenceSettings = field(default_factory=CopterReferenceSettings)
     home_tolerance_m: float = 0.5
     disarm_timeout_s: float = 30.0
+    gate: GateSettings = field(default_factory=GateSettings)
 
     def __post_init__(self) -> None:
         for name in ("home_tolerance_m", "disarm_timeout_s"):
@@ -109,7 +123,9 @@ class CopterSteps:
     times_s: list[float] = field(default_factory=list)
     states: list[np.ndarray] = field(default_factory=list)
     inputs: list[np.ndarray] = field(default_factory=list)
-    reference_index: list[int] = field(default_factory=list)
+    reference_index: list[int] = field(default_factory=list)  # of the nominal reference
+    #: off the nominal's timing: braking for, hovering short of, or leaving a held headland
+    holding: list[bool] = field(default_factory=list)
     plans: list[CopterPlanSource] = field(default_factory=list)
     solve_times_s: list[float] = field(default_factory=list)
     #: this process's CPU time (s) at the first and the last commanded step
@@ -119,17 +135,21 @@ class CopterSteps:
 
 class CopterMpcController:
     """The runner's controller: one MPC step per state, the messages for the flavour; done
-    once the reference has ended (on the ground at home)."""
+    once the reference has ended (on the ground at home). With a `GateCursor`, the sample
+    the MPC tracks is the cursor's (`copter_gate`: holding short of a headland until the gate
+    grants it); without one, the nominal reference's, by time."""
 
     def __init__(self, mpc: CopterController, plan: CopterPlan, flavour: Flavour,
-                 target: tuple[int, int]) -> None:
+                 target: tuple[int, int], cursor: GateCursor | None = None) -> None:
         self.mpc = mpc
         self.plan = plan
         self.flavour = flavour
         self.target = target
+        self.cursor = cursor
         self.steps = CopterSteps()
         self._start_s: float | None = None
-        self._duration_s = plan.reference.trajectory.samples * plan.reference.trajectory.dt_s
+        self._samples = plan.reference.trajectory.samples
+        self._dt_s = plan.reference.trajectory.dt_s
         self._done = False
         p = mpc.design.params
         self.bridge = RateBridge(inertia_kg_m2=(p.jx_kg_m2, p.jy_kg_m2, p.jz_kg_m2))
@@ -140,22 +160,32 @@ class CopterMpcController:
 
     def step(self, state: OdometryState) -> Sequence[Message]:
         t = state.time_s
+        c = self.cursor
         if self._start_s is None:
             self._start_s = t
-            self.mpc.set_trajectory(self.plan.reference.trajectory, start_time_s=t)
+            trajectory = (self.plan.reference.trajectory if c is None
+                          else c.book.trajectory)
+            self.mpc.set_trajectory(trajectory, start_time_s=t)
         s = self.steps
         s.cpu_last_s = time.process_time()
         if s.cpu_first_s is None:
             s.cpu_first_s = s.cpu_last_s
         x = state_vector(state)
-        command, status = self.mpc.control(x, t)
+        count = round((t - self._start_s) / self._dt_s)
+        if c is None:
+            index, nominal, holding = count, count, False
+        else:
+            index, nominal, holding = c.step(count, t, float(x[0]), float(x[1]))
+        command, status = self.mpc.control(x, self._start_s + index * self._dt_s)
         s.times_s.append(t)
         s.states.append(x)
         s.inputs.append(command.inputs)
-        s.reference_index.append(status.reference_index)
+        s.reference_index.append(min(nominal, self._samples - 1) if c is not None
+                                 else status.reference_index)
+        s.holding.append(holding)
         s.plans.append(status.plan)
         s.solve_times_s.append(status.solve_time_s)
-        if t - self._start_s >= self._duration_s:
+        if not holding and nominal >= self._samples:
             self._done = True
         if self.flavour is Flavour.PX4:
             return [actuator_control_target(command, state.time_usec, *self.target)]
@@ -176,6 +206,7 @@ class CopterReport:
     started_s: float | None
     ended_s: float | None
     landed_from_home_m: float | None
+    gate_events: tuple[GateEvent, ...] = ()
 
 
 def landing_mode(vehicle: Vehicle) -> str:
@@ -184,21 +215,32 @@ def landing_mode(vehicle: Vehicle) -> str:
 
 async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str | Path,
                          settings: CopterJobSettings | None = None,
-                         on_planned: Callable[[CopterPlan], None] | None = None
-                         ) -> CopterReport:
-    """Plan over `map_dir` from the vehicle's home, fly it, land and disarm (module
-    docstring). The planner's errors (`CopterPlanError`, `PlanningError`) propagate: bad input,
-    raised before anything is armed."""
+                         on_planned: Callable[[CopterPlan], None] | None = None,
+                         work: WorkOrder | None = None,
+                         gate: HeadlandGate | None = None) -> CopterReport:
+    """Plan over `map_dir` from the vehicle's home (the lanes of the work order `work`, or
+    every lane), fly it, land and disarm (module docstring), holding short of each headland
+    until `gate` grants it (`copter_gate`; default `OpenGate`: alone in the field). The
+    planner's errors (`CopterPlanError`, `PlanningError`, `CopterGateError`) propagate: bad
+    input, raised before anything is armed."""
     s = settings or CopterJobSettings()
     if vehicle.kind is not VehicleKind.COPTER:
         raise CopterJobError(f"the copter's job cannot fly a {vehicle.kind.value}")
+    if work is not None and work.vehicle != "copter":
+        raise CopterJobError(f"the work order is the {work.vehicle}'s, not the copter's")
+    the_gate: HeadlandGate = gate if gate is not None else OpenGate()
     home = await vehicle.home()
     where = GeoPoint(home.lat_deg, home.lon_deg, home.alt_amsl_m)
-    plan = await asyncio.to_thread(plan_copter_flight, map_dir, where, s.profile, s.reference)
+    order = None if work is None else list(zip(work.lanes, work.entry_sides, strict=True))
+    plan = await asyncio.to_thread(plan_copter_flight, map_dir, where, s.profile, s.reference,
+                                   order)
     if on_planned is not None:
         on_planned(plan)
     mpc = await asyncio.to_thread(CopterController.build)
-    controller = CopterMpcController(mpc, plan, vehicle.flavour, vehicle.target)
+    book = await asyncio.to_thread(_book, plan, mpc.design.settings.horizon, s.gate,
+                                   gate is None)
+    cursor = None if book is None else GateCursor(book, the_gate)
+    controller = CopterMpcController(mpc, plan, vehicle.flavour, vehicle.target, cursor)
     path = px4_offboard() if vehicle.flavour is Flavour.PX4 else ardupilot_guided()
     async with runner.hold():
         if vehicle.flavour is Flavour.ARDUPILOT:
@@ -228,8 +270,27 @@ async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str 
             lanes = len(plan.route.passes)
             reason = (f"{lanes} lane(s) flown, back home and landed {landed:.2f} m from it, "
                       "disarmed")
+        if cursor is not None and cursor.held is not None:  # home in a headland: left now
+            the_gate.release(cursor.held)
+            cursor.events.append(GateEvent(report.ended_s or 0.0, "release", cursor.held))
+            cursor.held = None
     return CopterReport(outcome, reason, plan, steps, fallbacks, report.started_s,
-                        report.ended_s, landed)
+                        report.ended_s, landed, () if cursor is None else tuple(cursor.events))
+
+
+def _book(plan: CopterPlan, horizon: int, settings: GateSettings, open_gate: bool
+          ) -> ReferenceBook | None:
+    """The reference book of the plan's headland entries; None when the map has no headland
+    polygons and no gate was given (a map folder from before the headlands: alone, nothing
+    to hold for)."""
+    try:
+        headlands = read_headlands(plan.map)
+    except MapFolderError:
+        if open_gate:
+            return None
+        raise
+    grown = headlands_in_frame(plan.map, headlands, plan.frame, settings.margin_m)
+    return build_book(plan.reference.trajectory, grown, horizon, settings)
 
 
 __all__ = ["CopterJobError", "CopterJobSettings", "CopterMpcController", "CopterReport",

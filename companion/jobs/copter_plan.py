@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +44,7 @@ from companion.guidance.copter_reference import (
     build_copter_reference,
 )
 from companion.guidance.errors import GuidanceError
-from companion.planning.copter import CopterProfile, CopterRoute, plan_copter_route
+from companion.planning.copter import CopterProfile, CopterRoute, LaneKey, plan_copter_route
 from companion.planning.mapdata import VineyardMap, load_map
 from mission_io.errors import MissionIoError
 from mission_io.geo import GeoPoint, LocalFrame
@@ -183,12 +184,13 @@ def canopy_rows(folder: Path, m: VineyardMap, dem: GeoTiffTerrain, frame: LocalF
 
 
 def home_beside_first_lane(folder: str | Path, profile: CopterProfile | None = None,
-                           out_m: float = 3.0) -> GeoPoint:
+                           out_m: float = 3.0,
+                           order: Sequence[tuple[LaneKey, str]] | None = None) -> GeoPoint:
     """Where an operator would put the quadrotor down: `out_m` beyond the mouth its route
-    enters first, in the headland, on the ground (the DEM's height) — for simulated flights
-    (the SITL's --home) and benchmarks."""
+    (or the work order `order`) enters first, in the headland, on the ground (the DEM's
+    height) — for simulated flights (the SITL's --home) and benchmarks."""
     m = load_map(folder)
-    route = plan_copter_route(m, profile)
+    route = plan_copter_route(m, profile, order=order)
     lane, side = route.passes[0], route.entry_sides[0]
     heading = lane.outward_rad(side)
     xy = lane.mouth(side) + out_m * np.array([math.cos(heading), math.sin(heading)])
@@ -200,10 +202,12 @@ def home_beside_first_lane(folder: str | Path, profile: CopterProfile | None = N
 
 def plan_copter_flight(folder: str | Path, home: GeoPoint,
                        profile: CopterProfile | None = None,
-                       settings: CopterReferenceSettings | None = None) -> CopterPlan:
+                       settings: CopterReferenceSettings | None = None,
+                       order: Sequence[tuple[LaneKey, str]] | None = None) -> CopterPlan:
     """The quadrotor's flight over the map folder `folder` from `home` (the vehicle's home,
     altitude AMSL, also the local frame's origin: the autopilot's local positions are
-    relative to it). `CopterPlanError` / the planner's errors name what is wrong."""
+    relative to it); `order`: a work order's lanes and entry sides (None: every lane, the
+    planner's order). `CopterPlanError` / the planner's errors name what is wrong."""
     d = Path(folder)
     frame = LocalFrame.at(home)
     try:
@@ -217,7 +221,8 @@ def plan_copter_flight(folder: str | Path, home: GeoPoint,
                                   "the quadrotor follows)")
         dem = GeoTiffTerrain.open(dem_path)
         hx, hy = m.from_lonlat(np.array([home.lon_deg]), np.array([home.lat_deg]))
-        route = plan_copter_route(m, profile, start_xy=np.array([hx[0], hy[0]]))
+        route = plan_copter_route(m, profile, start_xy=np.array([hx[0], hy[0]]),
+                                  order=order)
         rows, ids = canopy_rows(d, m, dem, frame)
         east, north = Transformer.from_crs(m.crs, frame.crs, always_xy=True).transform(
             *m.to_crs(route.points[:, 0], route.points[:, 1]))

@@ -16,6 +16,12 @@ with the quadrotor's own rules.
   parallel lanes: the nearest lane is the cheapest turn); directions alternate.
 * Start: from `start_xy` (home) a straight transit to the first lane's mouth; without one
   the route starts at that mouth.
+* A work order (`order`: the cooperative split's lanes for the quadrotor, `companion.coop.work`)
+  replaces the order's choice: exactly those lanes, in that order, each entered from its
+  stated side, with the same turns and transits. Two lanes of one parcel one after the other
+  must be joined through a headland (the next entered on the side the last one leaves by):
+  a crossing over the rows at lane height would not keep the 1 m from the row axes, and a
+  transit over the canopy between lanes is not built (`RouteError` says which lanes).
 
 The route is checked as it will be flown: the 2D path with its corners rounded (the reference
 builder on flat ground) stays >= `min_row_distance_m` from every row axis and inside the
@@ -29,6 +35,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,6 +56,7 @@ from companion.planning.vehicle import RoverGeometry
 
 FloatArray = NDArray[np.float64]
 OTHER = {"start": "end", "end": "start"}
+LaneKey = tuple[int, int]  # (parcel, lane), as corridors.geojson numbers them
 
 
 @dataclass(frozen=True)
@@ -228,9 +236,12 @@ def check_route(m: VineyardMap, points: FloatArray, profile: CopterProfile) -> f
 
 
 def plan_copter_route(m: VineyardMap, profile: CopterProfile | None = None,
-                      start_xy: FloatArray | None = None) -> CopterRoute:
+                      start_xy: FloatArray | None = None,
+                      order: Sequence[tuple[LaneKey, str]] | None = None) -> CopterRoute:
     """The quadrotor's route through `m` (module docstring). `start_xy`: home (planning
-    frame), or None to start at the first lane's mouth."""
+    frame), or None to start at the first lane's mouth. `order`: the lanes to fly, in order,
+    each with the side it is entered from (a work order); None: every lane, in the order
+    `choose_order` finds."""
     p = profile if profile is not None else CopterProfile()
     start = None
     if start_xy is not None:
@@ -246,26 +257,31 @@ def plan_copter_route(m: VineyardMap, profile: CopterProfile | None = None,
                                ln.spacing_m, ln.width_m, ln.min_clearance_m))
     if not passes:
         raise RouteError(f"{m.source}: no lane the quadrotor fits")
-    by_parcel: dict[int, list[LanePass]] = {}
-    for ln in passes:
-        by_parcel.setdefault(ln.parcel, []).append(ln)
     plan_order: list[tuple[LanePass, str]] = []
     orders: list[dict[str, Any]] = []
-    here = start
-    for parcel in sorted(by_parcel):
-        lanes = sorted(by_parcel[parcel], key=lambda ln: ln.lane)
-        cost = _order_costs(lanes, p)
-        start_cost = None
-        if here is not None:
-            start_cost = {side: np.array([float(np.hypot(*(ln.mouth(side) - here)))
-                                          / p.speed_m_s for ln in lanes])
-                          for side in ("start", "end")}
-        order, scores = choose_order(len(lanes), cost, start_cost)
-        plan_order += [(lanes[i], sd) for i, sd in
-                       zip(order.lanes, order.entry_sides(), strict=True)]
-        orders.append(_order_info(parcel, lanes, order, scores))
-        last, side = plan_order[-1]
-        here = last.mouth(OTHER[side])
+    if order is not None:
+        plan_order = _work_order(m, passes, order)
+        orders.append({"chosen": "work order",
+                       "lanes": [[ln.parcel, ln.lane, sd] for ln, sd in plan_order]})
+    else:
+        by_parcel: dict[int, list[LanePass]] = {}
+        for ln in passes:
+            by_parcel.setdefault(ln.parcel, []).append(ln)
+        here = start
+        for parcel in sorted(by_parcel):
+            lanes = sorted(by_parcel[parcel], key=lambda ln: ln.lane)
+            cost = _order_costs(lanes, p)
+            start_cost = None
+            if here is not None:
+                start_cost = {side: np.array([float(np.hypot(*(ln.mouth(side) - here)))
+                                              / p.speed_m_s for ln in lanes])
+                              for side in ("start", "end")}
+            chosen, scores = choose_order(len(lanes), cost, start_cost)
+            plan_order += [(lanes[i], sd) for i, sd in
+                           zip(chosen.lanes, chosen.entry_sides(), strict=True)]
+            orders.append(_order_info(parcel, lanes, chosen, scores))
+            last, side = plan_order[-1]
+            here = last.mouth(OTHER[side])
     available = len(plan_order)
     if p.max_lanes is not None:
         plan_order = plan_order[:p.max_lanes]
@@ -300,6 +316,35 @@ def plan_copter_route(m: VineyardMap, profile: CopterProfile | None = None,
     return CopterRoute(m, p, points, tuple(legs), tuple(ln for ln, _ in plan_order),
                        tuple(sd for _, sd in plan_order), tuple(orders), start_source,
                        min_dist, available)
+
+
+def _work_order(m: VineyardMap, passes: list[LanePass],
+                order: Sequence[tuple[LaneKey, str]]) -> list[tuple[LanePass, str]]:
+    """The work order's lanes as passes; `RouteError` for a lane the map does not have, a bad
+    side, or two lanes of one parcel that no headland turn joins (module docstring)."""
+    by_key = {ln.key: ln for ln in passes}
+    out: list[tuple[LanePass, str]] = []
+    if not order:
+        raise RouteError("work order: no lanes")
+    for (parcel, lane), side in order:
+        found = by_key.get((parcel, lane))
+        if found is None:
+            have = ", ".join(f"{p}/{n}" for p, n in sorted(by_key))
+            raise RouteError(f"work order: lane {lane} of parcel {parcel} is not in the map "
+                             f"{m.source} (its lanes, parcel/lane: {have})")
+        if side not in OTHER:
+            raise RouteError(f"work order: lane {lane} of parcel {parcel}: entry side must be "
+                             f"start or end, not {side!r}")
+        if out:
+            last, last_side = out[-1]
+            if last.parcel == parcel and side != OTHER[last_side]:
+                raise RouteError(
+                    f"work order: lane {lane} of parcel {parcel} is entered from its {side} "
+                    f"side, but lane {last.lane} before it leaves by its {OTHER[last_side]} "
+                    "side: in one parcel the next lane must be entered on the side the last "
+                    "one leaves by (the quadrotor does not cross the rows between lanes)")
+        out.append((found, side))
+    return out
 
 
 def _order_info(parcel: int, lanes: list[LanePass], order: Order,
