@@ -25,14 +25,14 @@ rule), and the vehicle never sees a jump of its reference.
 
 **The protocol** (`companion.coop.gate`): at the request point, holding no headland, the job
 calls `request(h)`; at the decision point it asks `granted(h)` and, refused, takes the detour;
-while braking and hovering it asks `granted(h)` every control step (a grant there moves the
-reference on at the next step: the re-acceleration starts within 5 steps, which the horizon
-sees at once); it calls `release(h)` once the reference is past the headland and the vehicle's
-own position is outside the grown polygon. A headland the flight never leaves (home inside it)
-is released once landed and disarmed (`copter.fly_copter_map`). Home in a headland: the
-take-off is an entry at sample 0 (the vehicle waits on the ground, armed, motors at idle thrust
-under the MPC's ground hold) and the landing an ordinary entry (it hovers on the return leg,
-short of the headland, until granted).
+while braking and hovering it asks `granted(h)` every control step (a grant in the hover
+starts the re-acceleration at the next step); it calls `release(h)` once the reference is
+past the headland and the vehicle's own position is outside the grown polygon. A headland
+the flight never leaves (home inside it) is released once landed and disarmed
+(`copter.fly_copter_map`). Home in a headland: the take-off is an entry at sample 0 (the
+vehicle waits on the ground, armed, under the MPC's ground hold) and the landing an ordinary
+entry (it hovers short of the headland, on the return leg or in the last lane, until
+granted).
 """
 
 from __future__ import annotations
@@ -370,10 +370,12 @@ class GateCursor:
                 self.granted = self._ask(d.entry, time_s)
                 if self.granted:
                     self.events.append(GateEvent(time_s, "go", d.entry.headland))
-            go = d.hover_hi - EDGE
+            # granted: to the hover's last sample, the re-acceleration's first at the next
+            # step (the derivatives there differ from the rest's by S's ~1e-9: it is flat)
+            go = d.hover_hi - 1
             if self.granted and d.hover_lo <= local < go:
                 j = self._jump(j, d.base + go)
-            elif not self.granted and local >= go - b.horizon - 1:
+            elif not self.granted and local >= d.hover_hi - EDGE - b.horizon - 1:
                 j = self._jump(j, d.base + d.hover_lo + EDGE)  # the same rest, again
             elif self.granted and local >= d.rejoin:
                 k = round(float(d.tau[local]))
