@@ -22,7 +22,9 @@ Jobs built so far:
   heights above (and what terrain-relative mission items are relative to).
 
 - ``--vehicle copter --map DIR [--route DIR]`` (without --mission) flies the quadrotor's
-  in-row flight under the companion's MPC and lands at home: `companion.jobs.copter_run`.
+  in-row flight under the companion's MPC and lands at home: `companion.jobs.copter_run`;
+  ``--work FILE`` flies a work order's lanes, holding short of each headland until the gate
+  grants it (``--headlands HOST:PORT``; alone in the field without).
 - ``--vehicle rover4ws --map DIR [--route DIR]`` plans the rover's route through the map from
   wherever the rover stands (or drives the `companion plan` folder `--route`, which must start
   there), uploads its route.waypoints mission, drives it offboard — per-axle steering and
