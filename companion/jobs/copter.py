@@ -238,7 +238,7 @@ async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str 
         on_planned(plan)
     mpc = await asyncio.to_thread(CopterController.build)
     book = await asyncio.to_thread(_book, plan, mpc.design.settings.horizon, s.gate,
-                                   gate is None)
+                                   isinstance(the_gate, OpenGate))
     cursor = None if book is None else GateCursor(book, the_gate)
     controller = CopterMpcController(mpc, plan, vehicle.flavour, vehicle.target, cursor)
     path = px4_offboard() if vehicle.flavour is Flavour.PX4 else ardupilot_guided()
@@ -281,8 +281,8 @@ async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str 
 def _book(plan: CopterPlan, horizon: int, settings: GateSettings, open_gate: bool
           ) -> ReferenceBook | None:
     """The reference book of the plan's headland entries; None when the map has no headland
-    polygons and no gate was given (a map folder from before the headlands: alone, nothing
-    to hold for)."""
+    polygons and the gate is the open one (a map folder from before the headlands, flown
+    alone: nothing to hold for)."""
     try:
         headlands = read_headlands(plan.map)
     except MapFolderError:
