@@ -5,7 +5,10 @@ again — never a jump, never inside the refused headland."""
 
 from __future__ import annotations
 
+import json
+import shutil
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,9 +17,11 @@ from planning_maps import map_dir
 
 from companion.coop.gate import HeadlandGate, OpenGate
 from companion.guidance.copter_reference import CopterReferenceSettings
+from companion.jobs.copter import headland_book
 from companion.jobs.copter_gate import (
     CopterGateError,
     GateCursor,
+    GateSettings,
     ReferenceBook,
     build_book,
     headlands_in_frame,
@@ -25,6 +30,7 @@ from companion.jobs.copter_gate import (
 )
 from companion.jobs.copter_plan import home_beside_first_lane, plan_copter_flight
 from companion.planning.cooperative import HeadlandKey, read_headlands
+from companion.planning.errors import MapFolderError
 
 ORDER = [((0, 1), "start"), ((0, 0), "end")]
 HORIZON = 20
@@ -147,3 +153,20 @@ def test_headlands_too_close_for_a_stop_between_them_are_refused(book: Reference
     area = book.headlands[(0, "end")]
     with pytest.raises(CopterGateError, match="too closely on the route"):
         build_book(book.nominal, {(0, "end"): area, (0, "wide"): area.buffer(9.0)}, HORIZON)
+
+
+def test_a_map_without_headlands_flies_alone_but_not_gated(tmp_path: Path) -> None:
+    """A map folder from before the headland polygons: nothing to hold for with the open
+    gate; any other gate needs them (MapFolderError naming rows.geojson)."""
+    folder = tmp_path / "map"
+    shutil.copytree(map_dir("angle_37"), folder)
+    rows = folder / "rows.geojson"
+    data = json.loads(rows.read_text())
+    data["features"] = [f for f in data["features"]
+                        if (f.get("properties") or {}).get("kind") != "headland"]
+    rows.write_text(json.dumps(data))
+    plan = plan_copter_flight(folder, home_beside_first_lane(folder, None, order=ORDER), None,
+                              CopterReferenceSettings(return_height_agl_m=3.4), ORDER)
+    assert headland_book(plan, HORIZON, GateSettings(), open_gate=True) is None
+    with pytest.raises(MapFolderError, match=r"rows\.geojson.*no headland polygons"):
+        headland_book(plan, HORIZON, GateSettings(), open_gate=False)

@@ -237,7 +237,7 @@ async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str 
     if on_planned is not None:
         on_planned(plan)
     mpc = await asyncio.to_thread(CopterController.build)
-    book = await asyncio.to_thread(_book, plan, mpc.design.settings.horizon, s.gate,
+    book = await asyncio.to_thread(headland_book, plan, mpc.design.settings.horizon, s.gate,
                                    isinstance(the_gate, OpenGate))
     cursor = None if book is None else GateCursor(book, the_gate)
     controller = CopterMpcController(mpc, plan, vehicle.flavour, vehicle.target, cursor)
@@ -278,7 +278,7 @@ async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str 
                         report.ended_s, landed, () if cursor is None else tuple(cursor.events))
 
 
-def _book(plan: CopterPlan, horizon: int, settings: GateSettings, open_gate: bool
+def headland_book(plan: CopterPlan, horizon: int, settings: GateSettings, open_gate: bool
           ) -> ReferenceBook | None:
     """The reference book of the plan's headland entries; None when the map has no headland
     polygons and the gate is the open one (a map folder from before the headlands, flown
@@ -294,4 +294,4 @@ def _book(plan: CopterPlan, horizon: int, settings: GateSettings, open_gate: boo
 
 
 __all__ = ["CopterJobError", "CopterJobSettings", "CopterMpcController", "CopterReport",
-           "CopterSteps", "fly_copter_map", "landing_mode", "state_vector"]
+           "CopterSteps", "fly_copter_map", "headland_book", "landing_mode", "state_vector"]
