@@ -46,9 +46,10 @@ def work_file(folder: Path, lanes: Sequence[LaneRun]) -> Path:
 
 
 def fly_against_sitl(companion: list[str], folder: Path, out: Path, home: GeoPoint,
-                     seed: int, autopilot: str = "px4") -> CoopFlight:
+                     seed: int, autopilot: str = "px4", wind_m_s: float = 0.0) -> CoopFlight:
     """`companion` (a command line that prints its `listening on` line) and the SITL sending
-    to it in lockstep over the map's DEM at `home`, with `--record`; both to their end."""
+    to it in lockstep over the map's DEM at `home` (a mean wind from 200° with turbulence
+    when `wind_m_s` > 0), with `--record`; both to their end."""
     tlog = out.with_suffix(".sitl.tlog")
     proc = subprocess.Popen(companion, cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
@@ -59,7 +60,9 @@ def fly_against_sitl(companion: list[str], folder: Path, out: Path, home: GeoPoi
             [sys.executable, "-m", "sitl", "--vehicle", "copter", "--autopilot", autopilot,
              "--connect", f"udpout:127.0.0.1:{port}", "--lockstep", "--seed", str(seed),
              "--terrain", str(folder / "dem.tif"), "--home",
-             f"{home.lat_deg!r},{home.lon_deg!r}", "--record", str(tlog)],
+             f"{home.lat_deg!r},{home.lon_deg!r}", "--record", str(tlog),
+             *(["--wind", f"{wind_m_s:g},200", "--turbulence", "0.3"] if wind_m_s > 0
+               else [])],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         stdout, stderr = proc.communicate(timeout=900)
     finally:
