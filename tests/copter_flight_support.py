@@ -28,10 +28,14 @@ from mission_io.geo import GeoPoint
 def plan_from_first_lane(folder: Path, max_lanes: int, return_agl_m: float) -> CopterPlan:
     profile = CopterProfile(max_lanes=max_lanes)
     return plan_copter_flight(folder, home_beside_first_lane(folder, profile), profile,
-                              CopterReferenceSettings(return_height_agl_m=return_agl_m))
+                              CopterReferenceSettings(return_height_agl_m=return_agl_m),
+                              SITL_HOME_YAW_RAD)
 
 
 ROOT = Path(__file__).resolve().parent.parent
+#: the yaw the SITL's copter stands on at home (no heading in `--home`: north), where the
+#: companion's reference starts
+SITL_HOME_YAW_RAD = 0.0
 DT_S = 0.02
 
 
@@ -55,11 +59,16 @@ class Flight:
 
 
 def launch(folder: Path, out: Path, autopilot: str, lanes: int, home: GeoPoint, *,
-           wind_m_s: float = 0.0, seed: int = 3, return_agl_m: float = 3.4
+           wind_m_s: float = 0.0, seed: int = 3, return_agl_m: float = 3.4,
+           wind_from_deg: float = 200.0, turbulence_m_s: float = 0.3,
+           sitl_params: tuple[tuple[str, float], ...] = ()
            ) -> tuple[int, str, str, float, float]:
     """The companion listening, the SITL (the map's DEM as its terrain, at `home`) sending
-    to it in lockstep with `--record` (beside `out`); both to their end. Returns the exit
-    status, stdout, stderr, wall and CPU seconds (both processes)."""
+    to it in lockstep with `--record` (beside `out`); both to their end. With `wind_m_s`, a
+    steady wind from `wind_from_deg` and `turbulence_m_s` of Dryden turbulence;
+    `sitl_params` as the SITL's `--param NAME=VALUE` (e.g. SIM_MASS_SCALE: the plant the
+    companion's model does not know). Returns the exit status, stdout, stderr, wall and CPU
+    seconds (both processes)."""
     tlog = out.with_suffix(".sitl.tlog")
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.monotonic()
@@ -76,7 +85,10 @@ def launch(folder: Path, out: Path, autopilot: str, lanes: int, home: GeoPoint, 
                    "--seed", str(seed), "--terrain", str(folder / "dem.tif"),
                    "--home", f"{home.lat_deg!r},{home.lon_deg!r}", "--record", str(tlog)]
         if wind_m_s > 0:
-            command += ["--wind", f"{wind_m_s:g},200", "--turbulence", "0.3"]
+            command += ["--wind", f"{wind_m_s:g},{wind_from_deg:g}", "--turbulence",
+                        f"{turbulence_m_s:g}"]
+        for name, value in sitl_params:
+            command += ["--param", f"{name}={value!r}"]
         sitl = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE)
         stdout, stderr = companion.communicate(timeout=900)
@@ -94,15 +106,21 @@ def launch(folder: Path, out: Path, autopilot: str, lanes: int, home: GeoPoint, 
 
 
 def fly(folder: Path, out: Path, autopilot: str, lanes: int, *, wind_m_s: float = 0.0,
-        seed: int = 3, return_agl_m: float = 3.4) -> Flight:
+        seed: int = 3, return_agl_m: float = 3.4, wind_from_deg: float = 200.0,
+        turbulence_m_s: float = 0.3, sitl_params: tuple[tuple[str, float], ...] = ()
+        ) -> Flight:
     """`launch` from a home beside the first lane, with the plan the companion flies."""
     profile = CopterProfile(max_lanes=lanes)
     home = home_beside_first_lane(folder, profile)
     plan = plan_copter_flight(folder, home, profile,
-                              CopterReferenceSettings(return_height_agl_m=return_agl_m))
+                              CopterReferenceSettings(return_height_agl_m=return_agl_m),
+                              SITL_HOME_YAW_RAD)
     status, stdout, stderr, wall, cpu = launch(folder, out, autopilot, lanes, home,
                                                wind_m_s=wind_m_s, seed=seed,
-                                               return_agl_m=return_agl_m)
+                                               return_agl_m=return_agl_m,
+                                               wind_from_deg=wind_from_deg,
+                                               turbulence_m_s=turbulence_m_s,
+                                               sitl_params=sitl_params)
     return Flight(status, stdout, stderr, out, out.with_suffix(".sitl.tlog"), plan, wall, cpu)
 
 

@@ -7,8 +7,9 @@ yaw 0, u* = (m g, 0, 0, 0)) by CasADi's exact Jacobians and discretised by zero-
 the loop's 50 Hz (`companion.control.linearize.zero_order_hold`): x⁺ = A x + B u + E d, with d
 an acceleration (NED) the disturbance estimate supplies. Hover is invariant to a rotation
 about the vertical, so the model holds in any heading frame: each step the horizontal
-position and velocity are expressed in the frame of the reference's current yaw ψ_k (x along
-the path, y to its right), the yaw as ψ − ψ_k, and one LTI model, one QP serve every heading.
+position and velocity are expressed in the frame of the vehicle's current yaw ψ (x forward,
+y to its right; the frame in which the model's tilt-to-acceleration map is right), the
+reference's yaw as ψ_ref − ψ, and one LTI model, one QP serve every heading.
 
 The QP (condensed: the inputs only, dense; built once, `condensed_qp`), with the inputs and
 states absolute in the linearisation's coordinates (the reference's position at step k as the
@@ -584,32 +585,36 @@ class CopterController:
         m0[_YAW_ACC, u + TAU_YAW] = 1.0 / self._yaw_gain
         return mc, ms, m0
 
-    def _references(self, k: int, d_h: np.ndarray, cos_y: float, sin_y: float
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _references(self, k: int, d_h: np.ndarray, cos_y: float, sin_y: float,
+                    yaw_frame: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(X_ref (N+1) × 12 for z_0..z_N, U_ref N × 4, bounds N × 12) in the heading frame of
-        the reference's yaw at k, origin at the reference's position at k, with the
-        disturbance d_h (heading frame) in the targets."""
+        `yaw_frame` (cos_y, sin_y its cosine and sine), origin at the reference's position
+        at k, yaw relative to `yaw_frame`, with the disturbance d_h (heading frame) in the
+        targets."""
         big_n = self.design.settings.horizon
         w = self._table[k:k + big_n + 1]
         y = w @ (cos_y * self._map_c + sin_y * self._map_s + self._map_0)
         g = self._tilt_gain
         shift = np.zeros(STATE_SIZE + INPUT_SIZE)
-        shift[[0, 1, 2, YAW]] = -y[0, [0, 1, 2, YAW]]  # the origin: the reference at k
+        shift[[0, 1, 2]] = -y[0, [0, 1, 2]]  # the origin: the reference at k
+        # the reference's yaw relative to the frame's, the shorter way round at k
+        shift[YAW] = wrap_angle(float(y[0, YAW]) - yaw_frame) - y[0, YAW]
         shift[PITCH], shift[ROLL] = d_h[0] / g, -d_h[1] / g
         shift[STATE_SIZE + THRUST] = -d_h[2] / self._thrust_gain
         y += shift
         return y[:, :STATE_SIZE], y[:big_n, STATE_SIZE:], self._bounds[k + 1:k + big_n + 1]
 
-    def _to_model(self, state: np.ndarray, k: int, rot: np.ndarray) -> np.ndarray:
+    def _to_model(self, state: np.ndarray, k: int, rot: np.ndarray,
+                  yaw_frame: float) -> np.ndarray:
         """The state in the model's coordinates: horizontal position and velocity in the
-        heading frame (`rot`: NED -> heading), relative to the reference at k; yaw relative to
-        the reference's."""
+        heading frame of `yaw_frame` (`rot`: NED -> heading), relative to the reference at k;
+        yaw relative to the frame's."""
         w = self._table[k]
         z = np.array(state, dtype=float)
         z[0:2] = rot @ (state[0:2] - w[0:2])
         z[2] = state[2] - w[_PD]
         z[3:5] = rot @ state[3:5]
-        z[YAW] = wrap_angle(float(state[YAW] - w[_YAW]))
+        z[YAW] = wrap_angle(float(state[YAW]) - yaw_frame)
         return z
 
     def _project(self, u: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -623,13 +628,19 @@ class CopterController:
     def _terms(self, state: np.ndarray, k: int) -> _QpTerms:
         """The QP of this step (f and the row bounds) for the state, the reference at k and
         the current disturbance estimate."""
-        yaw0 = float(self._table[k, _YAW])
+        # the model's heading frame: the vehicle's own yaw, not the reference's. The hover
+        # model's tilt-to-acceleration map (v̇_x = −g θ, v̇_y = g φ) holds in the frame of the
+        # body's yaw only; in the reference's frame it is off by the yaw error — cos 18° = 0.95
+        # at the edge of the yaw tube, but of the wrong sign past 90° (a hand-over facing
+        # away from the first leg: the relaxed QP then tilts the wrong way against a wind and
+        # the vehicle diverges, docs/control_copter.md §11).
+        yaw0 = float(state[YAW])
         cos_y, sin_y = math.cos(yaw0), math.sin(yaw0)
         rot = np.array([[cos_y, sin_y], [-sin_y, cos_y]])  # NED (n, e) -> heading (x, y)
         dn, de, dd = self._d_ned
         d_h = np.array([cos_y * dn + sin_y * de, -sin_y * dn + cos_y * de, dd])
-        x_ref, u_ref, bounds = self._references(k, d_h, cos_y, sin_y)
-        z0 = self._to_model(state, k, rot)
+        x_ref, u_ref, bounds = self._references(k, d_h, cos_y, sin_y, yaw0)
+        z0 = self._to_model(state, k, rot, yaw0)
         qp = self.qp
         free = qp.phi @ z0 + qp.lam @ d_h  # the predicted states with U = 0
         xr = x_ref[1:].ravel()

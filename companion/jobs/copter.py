@@ -194,7 +194,13 @@ async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str 
         raise CopterJobError(f"the copter's job cannot fly a {vehicle.kind.value}")
     home = await vehicle.home()
     where = GeoPoint(home.lat_deg, home.lon_deg, home.alt_amsl_m)
-    plan = await asyncio.to_thread(plan_copter_flight, map_dir, where, s.profile, s.reference)
+    # the reference starts at the yaw the vehicle stands on (a hand-over from the current
+    # state; docs/control_copter.md §11), its first leg's heading when no state came yet
+    odometry = vehicle.latest("ODOMETRY")
+    yaw0 = None if odometry is None else float(
+        state_vector(OdometryState.from_message(odometry))[8])
+    plan = await asyncio.to_thread(plan_copter_flight, map_dir, where, s.profile, s.reference,
+                                   yaw0)
     if on_planned is not None:
         on_planned(plan)
     mpc = await asyncio.to_thread(CopterController.build)

@@ -200,10 +200,13 @@ def home_beside_first_lane(folder: str | Path, profile: CopterProfile | None = N
 
 def plan_copter_flight(folder: str | Path, home: GeoPoint,
                        profile: CopterProfile | None = None,
-                       settings: CopterReferenceSettings | None = None) -> CopterPlan:
+                       settings: CopterReferenceSettings | None = None,
+                       initial_yaw_rad: float | None = None) -> CopterPlan:
     """The quadrotor's flight over the map folder `folder` from `home` (the vehicle's home,
     altitude AMSL, also the local frame's origin: the autopilot's local positions are
-    relative to it). `CopterPlanError` / the planner's errors name what is wrong."""
+    relative to it). `initial_yaw_rad`: the yaw the vehicle stands on at home, where the
+    reference starts (the take-off, then a turn on the spot to the first leg); None: the
+    first leg's heading. `CopterPlanError` / the planner's errors name what is wrong."""
     d = Path(folder)
     frame = LocalFrame.at(home)
     try:
@@ -230,7 +233,8 @@ def plan_copter_flight(folder: str | Path, home: GeoPoint,
         keep_out = [CanopyRow(r.axis_ne_m, r.top_agl_m, max(r.half_width_m, keep)) for r in rows]
         reference = build_copter_reference(route_ne, ground, settings=settings,
                                            origin_alt_m=home.alt_m, rows=keep_out,
-                                           lane_legs=lane_legs, raise_return=False)
+                                           lane_legs=lane_legs, raise_return=False,
+                                           initial_yaw_rad=initial_yaw_rad)
     except GuidanceError as exc:
         raise CopterPlanError(f"{d}: {exc}") from None
     except MissionIoError as exc:  # the DEM: unreadable, or a query off it
