@@ -75,7 +75,8 @@ def test_the_hand_over_starts_inside_the_constraints_and_stays_on_the_full_qp(
     # relaxed QP from the first step, then the crash)
     phase = _phase(flight, track)
     first_lane = int(np.argmax(phase == int(CopterPhase.LANE)))
-    assert first_lane > 500 and np.all(plans[:first_lane] == qp)
+    assert np.count_nonzero(phase[:first_lane] == int(CopterPhase.TAKEOFF)) > 50
+    assert np.all(plans[:first_lane] == qp)
     # and on all but a few steps of the flight (where a lane ends into its turn)
     assert np.mean(plans != qp) <= 0.03
     assert flight.metrics["flight"]["fallbacks"] == int(np.sum(plans != qp))
