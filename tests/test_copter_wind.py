@@ -67,9 +67,13 @@ def test_the_hand_over_starts_inside_the_constraints_and_stays_on_the_full_qp(
     steps = np.load(flight.out / "flight.npz")
     plans = steps["plan_source"]
     qp = list(CopterPlanSource).index(CopterPlanSource.QP)
-    # the reference starts at the yaw the vehicle stood on
-    first = float(flight.plan.reference.trajectory.yaw_rad[0])
+    # the companion's reference (as it recorded it) starts at the yaw the vehicle stood on,
+    # and is the one these tests judge the track against (to the home's resolution in
+    # HOME_POSITION: 1e-7 degree, about a centimetre)
+    first = float(steps["reference_yaw_rad"][0])
     assert abs(math.remainder(first - SITL_HOME_YAW_RAD, 2 * math.pi)) < 1e-6
+    assert np.allclose(steps["reference_position_ned_m"],
+                       flight.plan.reference.trajectory.position_ned_m, atol=0.02)
     assert abs(math.remainder(track.states[0, 8] - first, 2 * math.pi)) < math.radians(2.0)
     # the QP with every constraint from the hand-over to the first lane (before the fix: the
     # relaxed QP from the first step, then the crash)
