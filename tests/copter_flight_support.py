@@ -29,7 +29,7 @@ def plan_from_first_lane(folder: Path, max_lanes: int, return_agl_m: float) -> C
     profile = CopterProfile(max_lanes=max_lanes)
     return plan_copter_flight(folder, home_beside_first_lane(folder, profile), profile,
                               CopterReferenceSettings(return_height_agl_m=return_agl_m),
-                              SITL_HOME_YAW_RAD)
+                              initial_yaw_rad=SITL_HOME_YAW_RAD)
 
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -114,7 +114,7 @@ def fly(folder: Path, out: Path, autopilot: str, lanes: int, *, wind_m_s: float 
     home = home_beside_first_lane(folder, profile)
     plan = plan_copter_flight(folder, home, profile,
                               CopterReferenceSettings(return_height_agl_m=return_agl_m),
-                              SITL_HOME_YAW_RAD)
+                              initial_yaw_rad=SITL_HOME_YAW_RAD)
     status, stdout, stderr, wall, cpu = launch(folder, out, autopilot, lanes, home,
                                                wind_m_s=wind_m_s, seed=seed,
                                                return_agl_m=return_agl_m,

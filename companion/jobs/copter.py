@@ -200,7 +200,7 @@ async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str 
     yaw0 = None if odometry is None else float(
         state_vector(OdometryState.from_message(odometry))[8])
     plan = await asyncio.to_thread(plan_copter_flight, map_dir, where, s.profile, s.reference,
-                                   yaw0)
+                                   initial_yaw_rad=yaw0)
     if on_planned is not None:
         on_planned(plan)
     mpc = await asyncio.to_thread(CopterController.build)
