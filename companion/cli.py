@@ -6,6 +6,7 @@
     companion plan ...          the 4WS rover's route through a map (lanes, turns, reference)
     companion campaign SPEC.toml --out DIR   many closed-loop scenarios on Dask: table, plots
     companion report METRICS    the self-contained offline report.html of a metrics.json
+    companion demo [--out DIR]  the cooperative mission against the SITL: survey, map, field
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from companion.campaign.cli import add_campaign_command, run_campaign_command
+from companion.demo.cli import add_demo_command, run_demo_command
 from companion.mapping.cli import add_map_commands, run_map_command
 from companion.planning.cli import add_plan_command, run_plan_command
 from companion.report.cli import add_report_command, run_report_command
@@ -33,6 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     add_plan_command(sub)
     add_campaign_command(sub)
     add_report_command(sub)
+    add_demo_command(sub)
     return parser
 
 
@@ -49,6 +52,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_campaign_command(args)
     if args.command == "report":
         return run_report_command(args)
+    if args.command == "demo":
+        return run_demo_command(args)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 
