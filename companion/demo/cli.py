@@ -72,12 +72,6 @@ def settings_from_args(args: argparse.Namespace) -> DemoSettings:
     settings = DemoSettings(out=out, seed=args.seed, realtime=args.realtime,
                             phases=parse_phases(args.phases),
                             cloud_density=args.cloud_density)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise DemoInputError(f"--out {args.out}: {exc.strerror or exc}") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise DemoInputError(f"--out {args.out}: not writable")
     layout = OutLayout(out)
     if settings.runs("map") and not settings.runs("survey") \
             and not layout.tlog("plane").is_file():
@@ -87,6 +81,12 @@ def settings_from_args(args: argparse.Namespace) -> DemoSettings:
             and not (layout.map / "rows.geojson").is_file():
         raise DemoInputError(f"--phases {args.phases}: the field phase needs the map "
                              f"{layout.map} (add the map phase)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DemoInputError(f"--out {args.out}: {exc.strerror or exc}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise DemoInputError(f"--out {args.out}: not writable")
     return settings
 
 

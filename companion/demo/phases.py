@@ -199,6 +199,7 @@ class Demo:
         result.notes.append(f"{summary['lanes']} lanes, {summary['length_m'] / 1e3:.2f} km, "
                             f"{len(plan.mission.items)} items")
         d = self.settings.deadlines
+        (self.layout.survey / "metrics.json").unlink(missing_ok=True)  # an earlier run's
         job = await self.sup.start("companion-plane", _py(
             "companion", "run", "--vehicle", "plane", "--connect", self.url(PLANE),
             "--mission", str(self.layout.mission), "--terrain", "parcel-f",
@@ -255,6 +256,7 @@ class Demo:
             raise PhaseError(f"the field phase needs the map {self.layout.map} (run the map "
                              "phase first)")
         await self.stop_standbys()  # the field's companions answer the states from now on
+        (self.layout.field / "field.json").unlink(missing_ok=True)  # an earlier run's
         d = self.settings.deadlines
         bar.update(note="the rover and the quadrotor in the rows")
         job = await self.sup.start("companion-field", _py(

@@ -1,0 +1,223 @@
+"""`companion demo`: its command line's errors (one line, exit 2, nothing started), and that
+every process it starts is stopped — when a process fails, when the field phase's command is
+missing, when the demo is stopped by SIGINT — with the exit status and metrics.json saying
+what happened. The whole demo end to end is tests/test_demo_e2e.py."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+import companion.demo.phases as phases
+from companion.cli import main
+from companion.demo.cli import _run
+from companion.demo.procs import Supervisor
+from companion.demo.progress import SIM_EPOCH_US, tlog_sim_s
+from companion.demo.settings import DemoSettings
+from companion.report.metrics import load_metrics
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is not running: /proc says Z (reaped children are gone altogether)
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+# ---------------------------------------------------------------------- the command line
+@pytest.mark.parametrize(("args", "message"), [
+    (["--phases", "survey,fly"], "--phases: unknown phase 'fly'"),
+    (["--phases", "map,survey"], "the phases run in the order survey,map,field"),
+    (["--phases", "survey,survey"], "names a phase twice"),
+    (["--phases", ","], "--phases: name at least one of survey,map,field"),
+    (["--phases", "map"], "the map needs the survey's recording"),
+    (["--phases", "field"], "the field phase needs the map"),
+    (["--cloud-density", "0"], "--cloud-density must be > 0"),
+])
+def test_bad_options_are_one_line_and_exit_2(args: list[str], message: str, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    assert main(["demo", "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("companion demo: ") and message in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists()  # nothing started, nothing written
+
+
+def test_bad_out_is_one_line_and_exit_2(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    assert main(["demo", "--out", str(a_file)]) == 2
+    assert "--out" in capsys.readouterr().err and a_file.read_text() == "x"
+    assert main(["demo", "--out", str(a_file / "sub")]) == 2  # cannot be made
+    err = capsys.readouterr().err
+    assert err.startswith(f"companion demo: --out {a_file / 'sub'}: ") and err.count("\n") == 1
+
+
+def test_a_phase_list_is_checked_before_anything_runs() -> None:
+    with pytest.raises(ValueError, match="unknown phase"):
+        DemoSettings(out=Path("x"), phases=("survey", "mapping"))
+
+
+# ---------------------------------------------------------------------- the sim clock
+def test_the_group_time_is_read_off_a_tlogs_tail(tmp_path: Path) -> None:
+    tlog = tmp_path / "a.tlog"
+    assert tlog_sim_s(tlog) is None  # not there yet
+    packet = bytes([0xFD, 9, 0, 0, 0, 1, 1, 0, 0, 0]) + bytes(11)
+    records = b"".join((SIM_EPOCH_US + t).to_bytes(8, "big") + packet
+                       for t in (1_000_000, 2_500_000, 61_250_000))
+    tlog.write_bytes(records + (SIM_EPOCH_US + 70_000_000).to_bytes(8, "big")[:5])  # torn
+    assert tlog_sim_s(tlog) == pytest.approx(61.25)
+
+
+# ---------------------------------------------------------------------- processes
+def test_the_supervisor_stops_every_child_even_one_that_ignores_sigterm(tmp_path: Path
+                                                                        ) -> None:
+    stubborn = ("import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+                "print('listening on udpin:127.0.0.1:4242', flush=True); time.sleep(600)")
+
+    async def scenario() -> tuple[list[int], list[int | None], tuple[str, str, int], float]:
+        sup = Supervisor(tmp_path / "logs")
+        try:
+            calm = await sup.start("calm", [sys.executable, "-c", "import time; "
+                                            "time.sleep(600)"])
+            hard = await sup.start("stubborn", [sys.executable, "-c", stubborn])
+            where = await hard.listening(60.0)
+            pids = [calm.pid, hard.pid]
+            assert all(_alive(pid) for pid in pids)
+            start = time.monotonic()
+        finally:
+            await sup.close(grace_s=1.0)
+        return pids, [c.status for c in sup.children], where, time.monotonic() - start
+
+    pids, statuses, where, took_s = asyncio.run(scenario())
+    assert where == ("udpin", "127.0.0.1", 4242)
+    assert statuses == [-signal.SIGTERM, -signal.SIGKILL]  # the stubborn one was killed
+    assert not any(_alive(pid) for pid in pids)
+    assert took_s < 30.0
+    assert "listening on" in (tmp_path / "logs" / "stubborn.log").read_text()
+
+
+def test_a_process_that_exits_before_its_line_is_an_error(tmp_path: Path) -> None:
+    async def scenario() -> str:
+        sup = Supervisor(tmp_path / "logs")
+        try:
+            child = await sup.start("quitter", [sys.executable, "-c", "import sys; "
+                                                "print('no port for you', file=sys.stderr);"
+                                                " sys.exit(3)"])
+            try:
+                await child.listening(60.0)
+            except phases.ProcessError as exc:
+                return str(exc)
+            return "no error"
+        finally:
+            await sup.close()
+
+    message = asyncio.run(scenario())
+    assert message == ("before saying what was expected: quitter exited with status 3 "
+                       "(last output: no port for you)")
+
+
+def _processes(out: Path) -> list[dict[str, Any]]:
+    record: dict[str, Any] = json.loads((out / "demo.json").read_text())
+    procs: list[dict[str, Any]] = record["processes"]
+    return procs
+
+
+def test_a_failing_companion_fails_its_phase_and_stops_everything(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The real clock group and plane SITL; the plane's companion replaced by one that
+    fails at once: the survey fails naming it, the map is not run, no process is left."""
+    real_py = phases._py
+
+    def failing_companion(module: str, *args: str) -> list[str]:
+        if module == "companion" and args[:1] == ("run",):
+            return [sys.executable, "-c", "import sys; print('companion run: the autopilot "
+                    "refused the mission', file=sys.stderr); sys.exit(1)"]
+        return real_py(module, *args)
+
+    monkeypatch.setattr(phases, "_py", failing_companion)
+    out = tmp_path / "out"
+    settings = DemoSettings(out=out, phases=("survey", "map"))
+    demo, ended = asyncio.run(_run(settings))
+    assert ended == ("survey: the plane's job failed: companion-plane exited with status 1 "
+                     "(last output: companion run: the autopilot refused the mission)")
+    assert [(r.name, r.completed) for r in demo.results] == [("survey", False)]
+    names = [c.name for c in demo.sup.children]
+    assert names == ["clock-group", "sitl-plane", "companion-plane"]
+    assert all(c.status is not None for c in demo.sup.children)
+    assert not any(_alive(c.pid) for c in demo.sup.children)
+    assert demo.sup.children[1].status == 0  # the SITL stopped cleanly (SIGTERM)
+
+
+def test_the_field_phase_without_companion_field_fails_in_one_line(tmp_path: Path) -> None:
+    """On a build without `companion field` the field phase fails with one line and exit 1,
+    after starting (and then stopping) the rover's and the quadrotor's SITLs."""
+    if phases.companion_has("field"):
+        pytest.skip("this build has `companion field`: its own tests run the phase")
+    out = tmp_path / "out"
+    (out / "map" / "seen" / "map").mkdir(parents=True)
+    (out / "map" / "seen" / "map" / "rows.geojson").write_text("{}")
+    done = subprocess.run([sys.executable, "-m", "companion", "demo", "--phases", "field",
+                           "--out", str(out)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600, check=False)
+    assert done.returncode == 1, done.stderr
+    assert "Traceback" not in done.stderr
+    assert ("companion demo: field: `companion field` is not in this build: the field phase "
+            "cannot run (--phases survey,map runs the others)\n") in done.stderr
+    procs = _processes(out)
+    assert [p["name"] for p in procs] == ["clock-group", "sitl-rover", "sitl-copter"]
+    assert not any(_alive(p["pid"]) for p in procs)
+    metrics = load_metrics(out / "metrics.json")
+    assert [(p.name, p.passed) for p in metrics.phases] == [("field", False)]
+    assert "`companion field` is not in this build" in metrics.phases[0].summary
+
+
+def test_sigint_stops_every_process_and_says_so(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    demo = subprocess.Popen([sys.executable, "-m", "companion", "demo", "--phases",
+                             "survey,map", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        log = out / "logs" / "companion-plane.log"
+        deadline = time.monotonic() + 300.0
+        while not (log.is_file() and "companion run: plane" in log.read_text()):
+            assert demo.poll() is None, demo.communicate()
+            assert time.monotonic() < deadline, "the plane's companion never connected"
+            time.sleep(0.5)
+        demo.send_signal(signal.SIGINT)
+        stdout, stderr = demo.communicate(timeout=120)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait()
+    assert demo.returncode == 1, stderr
+    assert "companion demo: SIGINT: stopping every process" in stderr
+    assert "Traceback" not in stderr
+    procs = _processes(out)
+    assert [p["name"] for p in procs] == ["clock-group", "sitl-plane", "companion-plane"]
+    assert all(p["status"] is not None for p in procs)
+    assert not any(_alive(p["pid"]) for p in procs)
+    metrics = load_metrics(out / "metrics.json")
+    assert [(p.name, p.passed) for p in metrics.phases] == [("survey", False), ("map", False)]
+    assert metrics.phases[0].summary == "stopped by SIGINT"
+    assert "not run (stopped by SIGINT)" in metrics.phases[1].summary
+    assert (out / "report.html").is_file()
+    assert "survey: FAIL (completed" in stdout
