@@ -18,4 +18,5 @@ COPY tests/fixtures/parcels/parcel_f.geojson /app/data/parcel_f.geojson
 RUN useradd --create-home --uid 1000 demo && mkdir /demo-out && chown demo /demo-out
 USER demo
 WORKDIR /demo-out
-CMD ["companion", "--help"]
+# `docker run vineyard-companion` plays the whole demo into /demo-out (README, first command)
+CMD ["companion", "demo", "--out", "/demo-out"]

@@ -56,13 +56,13 @@ services:
   # --- phase 2: the map, from what the survey's photos saw -------------------------------------
   cloud:
     <<: *image
-    command: ["companion", "map", "synth", "--out", "/demo-out/parcel_f.laz",
+    command: ["companion", "map", "synth", "--out", "/demo-out/map/parcel_f.laz",
               "--density", "150", "--seed", "1"]
   map:
     <<: *image
     command: ["companion", "map", "from-survey", "--tlog", "/demo-out/plane/run.tlog",
-              "--cloud", "/demo-out/parcel_f.laz", "--terrain", "parcel-f",
-              "--out", "/demo-out/seen", "--build"]
+              "--cloud", "/demo-out/map/parcel_f.laz", "--terrain", "parcel-f",
+              "--out", "/demo-out/map/seen", "--build"]
     depends_on:
       companion-plane: {condition: service_completed_successfully}
       cloud: {condition: service_completed_successfully}
@@ -71,7 +71,7 @@ services:
   field-plan:
     <<: *image
     # today the rover's route through every lane; the coordinator will share the lanes
-    command: ["companion", "plan", "--vehicle", "rover4ws", "--map", "/demo-out/seen/map",
+    command: ["companion", "plan", "--vehicle", "rover4ws", "--map", "/demo-out/map/seen/map",
               "--out", "/demo-out/field"]
     depends_on:
       map: {condition: service_completed_successfully}
@@ -79,7 +79,7 @@ services:
     <<: *image
     command: ["companion", "run", "--vehicle", "rover4ws", "--connect",
               "udpout:sitl-rover:14570", "--mission", "/demo-out/field/route.waypoints",
-              "--map", "/demo-out/seen/map", "--terrain", "/demo-out/seen/map/dem.tif",
+              "--map", "/demo-out/map/seen/map", "--terrain", "/demo-out/map/seen/map/dem.tif",
               "--out", "/demo-out/rover"]
     depends_on:
       sitl-rover: {condition: service_started}
@@ -88,7 +88,7 @@ services:
     <<: *image
     command: ["companion", "run", "--vehicle", "copter", "--connect",
               "udpout:sitl-copter:14560", "--mission", "/demo-out/field/copter.waypoints",
-              "--terrain", "/demo-out/seen/map/dem.tif", "--out", "/demo-out/copter"]
+              "--terrain", "/demo-out/map/seen/map/dem.tif", "--out", "/demo-out/copter"]
     x-needs: "/demo-out/field/copter.waypoints: the quadrotor's share of the lanes, written by
       the coordinator (companion demo)"
     depends_on:
@@ -96,11 +96,15 @@ services:
       coordinator: {condition: service_started}
 
   # --- the coordinator ------------------------------------------------------------------------
+  # `companion demo --phases field` in the demo's own folder layout (docs/demo.md): it reads the
+  # map service's /demo-out/map/seen/map, runs the field phase (`companion field`: the lanes
+  # shared between the rover and the quadrotor, their tracks checked for headland
+  # co-occupancy) against the rover and quadrotor SITLs it starts in its own container (one
+  # clock group), and writes /demo-out/metrics.json and report.html. A build without
+  # `companion field` fails that phase in one line. `companion demo` with no --phases runs
+  # the whole demo (all three phases) in this one service.
   coordinator:
     <<: *image
-    x-coming: "companion demo (issue 11): shares the lanes between the rover and the
-      quadrotor (field/*.waypoints), checks their tracks never share a headland, and writes
-      /demo-out/metrics.json and report.html (companion report) from every vehicle's outputs"
     command: ["companion", "demo", "--out", "/demo-out", "--phases", "field", "--seed", "1"]
     depends_on:
       map: {condition: service_completed_successfully}

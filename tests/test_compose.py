@@ -21,6 +21,7 @@ import yaml
 import companion.cli
 import mission_io.cli
 import sitl.cli
+from companion.demo.layout import OutLayout
 from mission_io.link.urls import parse_url
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -142,6 +143,22 @@ def test_every_service_command_exists_in_the_package(name: str) -> None:
         assert "invalid choice" in problem, problem  # the coming subcommand, nothing else
     else:
         assert problem is None, f"{name}: {' '.join(argv)}: {problem}"
+
+
+def test_the_coordinator_is_the_demo_on_the_services_files() -> None:
+    """The coordinator runs `companion demo` (no longer marked x-coming) in the folder the
+    services fill, laid out as the demo lays out its own (`companion.demo.layout`)."""
+    s = services()
+    coordinator = s["coordinator"]
+    assert "x-coming" not in coordinator
+    argv = coordinator["command"]
+    assert argv[:2] == ["companion", "demo"]
+    layout = OutLayout(Path(argv[argv.index("--out") + 1]))
+    built = s["map"]["command"]
+    assert Path(built[built.index("--out") + 1]) == layout.seen
+    synth = s["cloud"]["command"]
+    assert Path(synth[synth.index("--out") + 1]) == layout.cloud
+    assert str(layout.map) in s["field-plan"]["command"]
 
 
 def test_a_command_that_does_not_exist_is_caught() -> None:
