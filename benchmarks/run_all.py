@@ -21,6 +21,7 @@ from benchmarks import (
     bench_copter_loop,
     bench_copter_mpc,
     bench_coverage,
+    bench_demo,
     bench_estate,
     bench_lockstep,
     bench_mapping,
@@ -87,6 +88,9 @@ def main() -> int:
         "plane_loop": bench_plane_loop.run("px4", 1 if args.quick else 2),
         # the rover's closed loop in lockstep: real-time factor, CPU per process
         "rover_loop": bench_rover_loop.run(lanes=1 if args.quick else 2),
+        # companion demo as a user runs it: wall, sim-to-wall and CPU per process, per phase
+        # (--quick: survey and map, the cloud at 150 points/m^2)
+        "demo": (bench_demo.run("survey,map", 150.0) if args.quick else bench_demo.run()),
     }
     text = json.dumps(results, indent=2)
     out = Path(args.out)
