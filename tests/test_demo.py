@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -115,6 +116,40 @@ def test_the_supervisor_stops_every_child_even_one_that_ignores_sigterm(tmp_path
     assert "listening on" in (tmp_path / "logs" / "stubborn.log").read_text()
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_killed_supervisor_leaves_no_orphan(tmp_path: Path) -> None:
+    """SIGKILL of the supervising process (nothing of it runs): the kernel stops its child."""
+    script = (
+        "import asyncio, sys\n"
+        "from pathlib import Path\n"
+        "from companion.demo.procs import Supervisor\n"
+        "async def main():\n"
+        f"    sup = Supervisor(Path({str(tmp_path)!r}))\n"
+        "    child = await sup.start('sleeper', [sys.executable, '-c', "
+        "'import time; print(\"listening on udpin:127.0.0.1:1\", flush=True); "
+        "time.sleep(600)'])\n"
+        "    await child.listening(60.0)\n"
+        "    print(child.pid, flush=True)\n"
+        "    await asyncio.sleep(600)\n"
+        "asyncio.run(main())\n")
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        pid = int(parent.stdout.readline())
+        assert _alive(pid)
+        parent.kill()
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 30.0
+        while _alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(pid)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+
+
 def test_a_process_that_exits_before_its_line_is_an_error(tmp_path: Path) -> None:
     async def scenario() -> str:
         sup = Supervisor(tmp_path / "logs")
@@ -191,9 +226,12 @@ def test_the_field_phase_without_companion_field_fails_in_one_line(tmp_path: Pat
 
 
 def test_sigint_stops_every_process_and_says_so(tmp_path: Path) -> None:
+    """In real time (--realtime: the port a ground station connects to is printed) the demo is
+    stopped by SIGINT while the plane flies: every process is stopped, exit 1, and
+    metrics.json and report.html say so."""
     out = tmp_path / "out"
     demo = subprocess.Popen([sys.executable, "-m", "companion", "demo", "--phases",
-                             "survey,map", "--out", str(out)], cwd=ROOT,
+                             "survey,map", "--realtime", "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         log = out / "logs" / "companion-plane.log"
@@ -210,6 +248,8 @@ def test_sigint_stops_every_process_and_says_so(tmp_path: Path) -> None:
             demo.wait()
     assert demo.returncode == 1, stderr
     assert "companion demo: SIGINT: stopping every process" in stderr
+    assert re.search(r"^companion demo: plane \(system 1, ardupilot\): Mission Planner / "
+                     r"QGroundControl: UDP client to 127\.0\.0\.1:\d+$", stderr, re.M), stderr
     assert "Traceback" not in stderr
     procs = _processes(out)
     assert [p["name"] for p in procs] == ["clock-group", "sitl-plane", "companion-plane"]
