@@ -21,6 +21,8 @@ import pytest
 import companion.demo.phases as phases
 from companion.cli import main
 from companion.demo.cli import _run
+from companion.demo.layout import OutLayout
+from companion.demo.metrics import PhaseResult, field_phase
 from companion.demo.procs import Supervisor
 from companion.demo.progress import SIM_EPOCH_US, tlog_sim_s
 from companion.demo.settings import DemoSettings
@@ -86,6 +88,37 @@ def test_the_group_time_is_read_off_a_tlogs_tail(tmp_path: Path) -> None:
                        for t in (1_000_000, 2_500_000, 61_250_000))
     tlog.write_bytes(records + (SIM_EPOCH_US + 70_000_000).to_bytes(8, "big")[:5])  # torn
     assert tlog_sim_s(tlog) == pytest.approx(61.25)
+
+
+# ---------------------------------------------------------------------- field.json
+def test_field_json_is_folded_in_with_its_verdicts(tmp_path: Path) -> None:
+    """`companion field`'s field.json (its contract: per-vehicle lanes, tracking errors,
+    clearances, co-occupancy intervals, pass/fail) in metrics.json: numbers as information,
+    each pass flag a bound, lists counted, its pictures shown."""
+    layout = OutLayout(tmp_path)
+    layout.field.mkdir()
+    (layout.field / "field.json").write_text(json.dumps({
+        "vehicles": {"rover": {"lanes_worked": 9, "cross_track_rms_m": 0.006, "pass": True},
+                     "copter": {"lanes_worked": 6, "clearance_min_m": 1.2, "pass": False}},
+        "cooccupancy": [], "pass": False}))
+    (layout.field / "rover").mkdir()
+    (layout.field / "rover" / "track.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    phase = field_phase(layout, PhaseResult("field", completed=True, wall_s=10.0,
+                                            sim_s=40.0, cpu_s={"sitl-rover": 2.0}))
+    values = {m.name: (m.value, m.passed) for m in phase.metrics}
+    assert values["completed"] == (1.0, True)
+    assert values["vehicles.rover.lanes_worked"] == (9.0, None)
+    assert values["vehicles.rover.pass"] == (1.0, True)
+    assert values["vehicles.copter.pass"] == (0.0, False)
+    assert values["cooccupancy.count"] == (0.0, None)
+    assert values["pass"] == (0.0, False)
+    assert values["sim_to_wall"] == (4.0, None)
+    assert values["cpu_s.sitl-rover"] == (2.0, None)
+    assert not phase.passed
+    assert [i.file for i in phase.images] == ["field/rover/track.png"]
+    # no field.json after the command said it was done: the phase did not complete
+    (layout.field / "field.json").unlink()
+    assert not field_phase(layout, PhaseResult("field", completed=True)).passed
 
 
 # ---------------------------------------------------------------------- processes

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import pytest
 import shapely
+from browser_support import CHROMIUM, file_url, png_size_and_spread, visit
 from plane_support import JobRun, judge_lanes, photos_off_lanes, read_recording
 from pyproj import Transformer
 from shapely.geometry import Point, shape
@@ -133,6 +134,19 @@ def test_report_html_opens_offline(demo: DemoRun) -> None:
     for ref in re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)""", html, re.I):
         assert ref.startswith(("data:image/png;base64,", "#")), ref[:40]  # or in-page
     assert html.count("data:image/png;base64,") >= 7  # 4 survey + 3 map pictures
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install "
+                    "chromium; .ci/run installs it where it can)")
+def test_chromium_opens_the_report_offline(demo: DemoRun) -> None:
+    page = visit(file_url(demo.out / "report.html"))
+    assert page.loaded
+    assert page.console_errors == []
+    schemes = {url.split(":", 1)[0] for url in page.requests}
+    assert page.requests and schemes <= {"file", "data"}, page.requests
+    _, _, spread = png_size_and_spread(page.screenshot_png)
+    assert spread > 0.05  # tables and pictures, not a blank page
+    (demo.out / "report_screenshot.png").write_bytes(page.screenshot_png)
 
 
 def test_one_folder_holds_the_mission_the_tlogs_and_the_map(demo: DemoRun) -> None:

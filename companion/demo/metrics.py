@@ -60,10 +60,13 @@ def _get(data: Any, *path: str) -> Any:
     return data
 
 
+def _completed(result: PhaseResult) -> Metric:
+    return Metric("completed", 1.0 if result.completed else 0.0, "", "phase ran to its end",
+                  Bound("==", 1.0, "the demo"))
+
+
 def _timing(result: PhaseResult) -> list[Metric]:
-    out = [Metric("completed", 1.0 if result.completed else 0.0, "", "phase ran to its end",
-                  Bound("==", 1.0, "the demo")),
-           Metric("wall_s", result.wall_s, "s", "wall time")]
+    out = [Metric("wall_s", result.wall_s, "s", "wall time")]
     if result.sim_s is not None:
         out.append(Metric("sim_s", result.sim_s, "s", "simulated time (the clock group's)"))
         ratio = result.sim_s / result.wall_s if result.wall_s > 0 else math.nan
@@ -91,7 +94,7 @@ def survey_phase(layout: OutLayout, settings: DemoSettings, result: PhaseResult)
     lanes (h, V, ψ) and the plane job's cross-track criterion."""
     job = _read_json(layout.survey / "metrics.json")
     s = settings.survey
-    metrics = _timing(result)
+    metrics = [_completed(result)]
     if job is not None:
         lanes = _get(job, "survey", "all_lanes") or {}
         track = lanes.get("tracking", {})
@@ -115,7 +118,8 @@ def survey_phase(layout: OutLayout, settings: DemoSettings, result: PhaseResult)
             Metric("cross_track_max_m", _num(_get(track, "cross_track_m", "max_abs")), "m",
                    "cross-track error, worst, on the lanes"),
             Metric("state_bound_steps", float(sum(v.get("state_steps", {}).values())), "",
-                   "lane steps with a state outside the TRMPC's ±10 % bounds"),
+                   "lane steps with a state outside the TRMPC's ±10 % bounds",
+                   Bound("==", 0.0, f"±10 % of the references, {PAPER}")),
             Metric("input_bound_steps", float(sum(v.get("input_steps", {}).values())), "",
                    "lane steps with an input outside ±20 % of trim",
                    Bound("==", 0.0, f"±20 % of trim, {PAPER}")),
@@ -128,6 +132,7 @@ def survey_phase(layout: OutLayout, settings: DemoSettings, result: PhaseResult)
             Metric("survey_s", _num(_get(job, "survey", "durations", "survey_s")), "s",
                    "vehicle time under the companion's control"),
         ]
+    metrics += _timing(result)
     summary = result.error or (f"{s.camera} at {s.height_m:g} m, {s.speed_m_s:g} m/s, "
                                f"{s.controller}; " + "; ".join(result.notes))
     images = _images(layout, ((layout.mission_png, "the survey mission over the parcel"),
@@ -140,7 +145,7 @@ def survey_phase(layout: OutLayout, settings: DemoSettings, result: PhaseResult)
 def map_demo_phase(layout: OutLayout, settings: DemoSettings, result: PhaseResult) -> Phase:
     """`companion.mapping.survey_map.map_phase` (what the survey saw, the map's rows and mesh
     reduction against the paper's), with the phase's timing."""
-    metrics = _timing(result)
+    metrics = [_completed(result)]
     metrics.append(Metric("cloud_density_per_m2", settings.cloud_density, "1/m²",
                           "synthetic cloud density (the paper's ~1500)"))
     summary = result.error
@@ -156,6 +161,7 @@ def map_demo_phase(layout: OutLayout, settings: DemoSettings, result: PhaseResul
             metrics += list(built.metrics)
             summary = built.summary
             images = built.images
+    metrics += _timing(result)
     return Phase("map", TITLES["map"], summary, tuple(metrics), images)
 
 
@@ -185,16 +191,19 @@ def _flatten(prefix: str, data: Any, out: list[Metric]) -> None:
 def field_phase(layout: OutLayout, result: PhaseResult) -> Phase:
     """`companion field`'s field.json folded in: its numbers as information, its pass flags
     as bounds, its co-occupancy intervals counted (must be none), its pictures."""
-    metrics = _timing(result)
+    metrics = [_completed(result)]
     data = _read_json(layout.field / "field.json")
     if isinstance(data, Mapping):
         folded: list[Metric] = []
         _flatten("", data, folded)
-        seen = {m.name for m in metrics}
-        metrics += [m for m in folded if m.name not in seen]
-    elif result.completed:
-        metrics[0] = Metric("completed", 0.0, "", "field.json missing or not JSON",
-                            Bound("==", 1.0, "the demo"))
+        timing = _timing(result)
+        seen = {m.name for m in metrics + timing}
+        metrics += [m for m in folded if m.name not in seen] + timing
+    else:
+        if result.completed:
+            metrics[0] = Metric("completed", 0.0, "", "field.json missing or not JSON",
+                                Bound("==", 1.0, "the demo"))
+        metrics += _timing(result)
     pictures = sorted(layout.field.rglob("*.png")) if layout.field.is_dir() else []
     images = _images(layout, ((p, os.path.relpath(p, layout.field)) for p in pictures))
     return Phase("field", TITLES["field"], result.error or "; ".join(result.notes),

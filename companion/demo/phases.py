@@ -207,7 +207,7 @@ class Demo:
             "--timeout", str(d.start_s)))
         bar.update(note="flying")
         status = await self._watch(job, bar, d.survey_s, self.layout.tlog(PLANE.name),
-                                   float(summary["flight_time_s"]))
+                                   float(summary["length_m"]) / s.speed_m_s)
         # its phase is over: the plane's SITL leaves the clock group (LEAVE on exit)
         await self.sitls[PLANE.name].stop(d.stop_s)
         await self.stop_standbys()
