@@ -101,9 +101,12 @@ async def _run(settings: DemoSettings) -> tuple[Demo, str]:
     task = asyncio.current_task()
     assert task is not None
     stopped_by: list[str] = []
+    closing: list[bool] = []
 
     def stop(name: str) -> None:
-        if not stopped_by:
+        if closing:
+            _log(f"{name}: already stopping every process")
+        elif not stopped_by:
             stopped_by.append(name)
             _log(f"{name}: stopping every process")
             task.cancel()
@@ -133,6 +136,7 @@ async def _run(settings: DemoSettings) -> tuple[Demo, str]:
         if demo.results and not demo.results[-1].completed:
             demo.results[-1].error = ended
     finally:
+        closing.append(True)  # a signal now must not cut the shutdown short
         await sup.close(settings.deadlines.stop_s)
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

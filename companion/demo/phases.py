@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import sys
 import time
+import traceback
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 
@@ -139,6 +140,9 @@ class Demo:
             result.completed = True
         except (ProcessError, PhaseError) as exc:
             result.error = str(exc)
+        except Exception as exc:  # a bug: say so, and still stop everything and report
+            traceback.print_exc()
+            result.error = f"internal error: {type(exc).__name__}: {exc}"
         except asyncio.CancelledError:
             result.error = "interrupted"
             raise

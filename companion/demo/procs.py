@@ -280,7 +280,8 @@ class Supervisor:
             if child.running:
                 await child.stop(grace_s)
         for child in self.children:
-            await child.wait()
+            with contextlib.suppress(ProcessError):  # not reaped after SIGKILL: say nothing
+                await child.wait(grace_s)
         for transport in self._transports:
             transport.close()
         for log in self._logs:
