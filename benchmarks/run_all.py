@@ -21,6 +21,7 @@ from benchmarks import (
     bench_copter_loop,
     bench_copter_mpc,
     bench_coverage,
+    bench_demo,
     bench_estate,
     bench_lockstep,
     bench_mapping,
@@ -92,6 +93,9 @@ def main() -> int:
         # state, SITL and companion side by side, plane, rover and copter in lockstep
         "step_cost": bench_step_cost.run(states=200 if args.quick else 500,
                                          warm=50 if args.quick else 100),
+        # companion demo as a user runs it: wall, sim-to-wall and CPU per process, per phase
+        # (--quick: survey and map, the cloud at 150 points/m^2)
+        "demo": (bench_demo.run("survey,map", 150.0) if args.quick else bench_demo.run()),
     }
     text = json.dumps(results, indent=2)
     out = Path(args.out)
