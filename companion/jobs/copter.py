@@ -231,6 +231,7 @@ async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str 
     the_gate: HeadlandGate = gate if gate is not None else OpenGate()
     home = await vehicle.home()
     where = GeoPoint(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+    order = None if work is None else list(zip(work.lanes, work.entry_sides, strict=True))
     # the reference starts at the yaw the vehicle stands on (a hand-over from the current
     # state; docs/control_copter.md §11), its first leg's heading when no state came yet
     odometry = vehicle.latest("ODOMETRY")
