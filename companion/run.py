@@ -30,7 +30,12 @@ Jobs built so far:
   QP — and hands it back to HOLD (`companion.jobs.rover`); done (exit 0) when every lane of the
   route was driven. ``--lanes N`` drives only the route's first N lanes; ``--controller
   equal-wheels`` drives every wheel at the CoG speed instead of the QP's (the baseline it is
-  compared with); ``--seed`` is the planner's.
+  compared with); ``--seed`` is the planner's. ``--work FILE`` (a work order,
+  `companion.coop.work`) drives exactly its lanes in its order from their entry sides, on a
+  route planned from where the rover stands, and parks in the last lane short of its
+  headland; ``--headlands HOST:PORT`` passes every headland through that gate
+  (`companion.jobs.rover_gate`: asked for ahead, stopped short of it in the lane until
+  granted, released once inside the next lane); without it every headland is open.
 
 Throughout, the offboard runner answers every state (stamp-only while the autopilot flies), so
 a lockstep SITL stays in lockstep from take-off to landing.
@@ -64,6 +69,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from companion.coop.client import GateLostError, headland_gate
+from companion.coop.wire import GateWireError, parse_address
+from companion.coop.work import WorkOrder, WorkOrderError, read_work_order
 from companion.errors import CompanionError, VehicleError
 from companion.jobs.mission import MissionJobError, MissionReport, fly_mission
 from companion.jobs.plane_survey import (
@@ -129,6 +137,10 @@ def add_run_command(subparsers: Any) -> argparse.ArgumentParser:
                         "folder to follow (default: plan from the map)")
     parser.add_argument("--lanes", type=int, metavar="N",
                         help="rover, copter: only the route's first N lanes")
+    parser.add_argument("--work", metavar="FILE", help="rover, copter: a work order "
+                        "(companion.work/1): the lanes to work, in order")
+    parser.add_argument("--headlands", metavar="HOST:PORT", help="rover, copter: the "
+                        "headland gate's address (companion field serves it)")
     parser.add_argument("--seed", type=int, default=1, metavar="N",
                         help="rover: the planner's random seed (default 1)")
     parser.add_argument("--return-agl-m", type=float, default=3.0, metavar="M",
@@ -167,6 +179,9 @@ class _RoverInputs:
     map: VineyardMap
     route: RoverRoute | None
     settings: RoverJobSettings
+    work: WorkOrder | None = None
+    work_path: str | None = None
+    headlands: str | None = None  # the gate's HOST:PORT
 
 
 def _out_dir(args: argparse.Namespace) -> Path | None:
@@ -222,10 +237,40 @@ def _rover_inputs(args: argparse.Namespace) -> _Inputs:
         folder = Path(args.route)
         mission = read_mission(folder / "route.waypoints" if folder.is_dir()
                                else folder.with_name("route.waypoints"))
+    work = _work_order(args, vmap)
     settings = RoverJobSettings(wheels=ROVER_CONTROLLERS[controller], seed=args.seed,
                                 lanes=args.lanes)
     return _Inputs(VehicleKind.ROVER4WS, args.connect, None, mission, out, args.timeout_s,
-                   args.max_time_s, tuple(warnings), rover=_RoverInputs(vmap, route, settings))
+                   args.max_time_s, tuple(warnings),
+                   rover=_RoverInputs(vmap, route, settings, work, args.work, args.headlands))
+
+
+def _work_order(args: argparse.Namespace, vmap: VineyardMap) -> WorkOrder | None:
+    """--work (and --headlands) for the rover: the order read and its lanes checked against
+    the map; RunInputError (or the file's own WorkOrderError) for the first problem."""
+    if args.work is None:
+        if args.headlands is not None:
+            raise RunInputError("--headlands gates a work order's lanes: give --work FILE")
+        return None
+    for name, value in (("--route", args.route), ("--lanes", args.lanes)):
+        if value is not None:
+            raise RunInputError(f"{name}: with --work the rover drives the work order's lanes "
+                                "on a route planned from where it stands")
+    if args.headlands is not None:
+        try:
+            parse_address(args.headlands)
+        except GateWireError as exc:
+            raise RunInputError(str(exc)) from None
+    work = read_work_order(Path(args.work))
+    if work.vehicle != "rover":
+        raise RunInputError(f"--work {args.work}: a work order for the {work.vehicle}, not "
+                            "the rover")
+    known = {(ln.parcel, ln.lane) for ln in vmap.lanes}
+    for parcel, lane in work.lanes:
+        if (parcel, lane) not in known:
+            raise RunInputError(f"--work {args.work}: lane {lane} of parcel {parcel} is not a "
+                                f"lane of --map {args.map}")
+    return work
 
 
 def _inputs(args: argparse.Namespace) -> _Inputs:
@@ -393,14 +438,26 @@ async def _job(inputs: _Inputs, vehicle: Vehicle, runner: OffboardRunner,
     def on_planned(data: dict[str, Any], plan: Any) -> None:
         outputs.route_plan = plan  # its files are written with the others, at the end
 
-    return await drive_route(vehicle, runner, rover.map, rover.route, rover.settings,
-                             on_planned=on_planned, mission=inputs.mission)
+    if rover.headlands is None:
+        return await drive_route(vehicle, runner, rover.map, rover.route, rover.settings,
+                                 on_planned=on_planned, mission=inputs.mission,
+                                 work=rover.work)
+    async with headland_gate(rover.headlands, "rover", inputs.timeout_s) as gate:
+        return await drive_route(vehicle, runner, rover.map, rover.route, rover.settings,
+                                 on_planned=on_planned, mission=inputs.mission,
+                                 work=rover.work, gate=gate)
 
 
 def _what(inputs: _Inputs) -> str:
     if inputs.rover is not None:
         route = inputs.rover.route
         lanes = inputs.rover.settings.lanes
+        work = inputs.rover.work
+        if work is not None:
+            gate = inputs.rover.headlands
+            return (f"working the {len(work.lanes)} lane(s) of {inputs.rover.work_path} "
+                    + (f"through the headland gate at {gate}" if gate is not None
+                       else "with no headland gate"))
         what = (f"driving {route.source}" if route is not None
                 else f"planning a route through {inputs.rover.map.source} from where it stands")
         return what + (f" (its first {lanes} lane(s))" if lanes is not None else "")
@@ -540,6 +597,8 @@ async def _run_session(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, An
         raise RunInputError(str(exc)) from None
     except RoverJobError as exc:  # no state, no route from where the rover stands
         return 1, str(exc)
+    except GateLostError as exc:  # the headland gate cannot be reached or refused us
+        return 1, str(exc)
     result.append(report)
     if isinstance(report, SurveyReport):
         metrics["mission"].update(started_s=report.started_s, ended_s=report.ended_s,
@@ -579,6 +638,12 @@ def _rover_outputs(inputs: _Inputs, outputs: _Outputs, metrics: dict[str, Any],
     eps = rover.settings.controller.wheels.slip_tolerance
     track = map_track(report)
     metrics["rover"] = rover_metrics(report, rover.map, geometry, eps, track=track)
+    if rover.work is not None:
+        metrics["rover"]["work"] = {"file": rover.work_path, "headlands": rover.headlands,
+                                    "lanes": [{"parcel": p, "lane": n, "entry": e} for (p, n), e
+                                              in zip(rover.work.lanes, rover.work.entry_sides,
+                                                     strict=True)]}
+        metrics["rover"]["gate"] = report.gate
     metrics["durations"]["planning_s"] = report.planning_s
     if outputs.out is None:
         return
@@ -614,7 +679,7 @@ def run_command(args: argparse.Namespace) -> int:
         outputs = _Outputs(inputs.out, CONTROL_COLUMNS if inputs.vehicle is VehicleKind.PLANE
                            else (), stream_csv=inputs.rover is None)
     except (RunInputError, MissionIoError, MissionJobError, PlanningError,
-            RouteFileError) as exc:
+            RouteFileError, WorkOrderError) as exc:
         print(f"companion run: {exc}", file=sys.stderr)
         return 2
     for warning in inputs.warnings:

@@ -128,3 +128,17 @@ async def test_bad_lines_and_names_are_refused() -> None:
     with pytest.raises(GateLostError, match="expected HOST:PORT"):
         async with headland_gate("nowhere", "rover", 1.0):
             pass
+
+
+async def test_the_client_pings_within_the_servers_deadline() -> None:
+    """A vehicle's own deadline may be long (60 s): it pings by the server's (0.6 s), so it
+    is not dropped while it keeps quiet."""
+    settings = GateServerSettings(heartbeat_timeout_s=0.6)
+    async with asyncio.timeout(20), serve_headlands(settings=settings) as server, \
+            headland_gate(addr(server), "rover", 60.0) as rover:
+        rover.request(A)
+        await rover.sync()
+        await asyncio.sleep(2.0)  # three deadlines with no op from the job
+        assert rover.granted(A) and rover.lost is None
+        assert server.core.holder(A) == "rover"
+        assert not [e for e in server.events if e.event == "left"]

@@ -17,8 +17,9 @@ Determinism (lockstep): a job that must not let the wall clock decide when a gra
 effect awaits `sync` while its simulated time stands still (the rover's job holds the answer
 to the SITL's next state meanwhile: `companion.jobs.rover_gate`).
 
-Deadlines: the connection and the hello within `timeout_s`; then a ping every
-`timeout_s / 3` (the server's heartbeat), and a server silent for `timeout_s` (or a refused
+Deadlines: the connection and the hello within `timeout_s`; then a ping every third of the
+shorter of `timeout_s` and the server's heartbeat deadline (its welcome says it), and a server
+silent for `timeout_s` (or a refused
 op, or a closed connection) makes the gate *lost*: `granted` is False for every headland from
 then on (a vehicle stops short of the next headland) and `lost` says why. The reader, writer
 and heartbeat are tasks of one TaskGroup, ended when the block ends; the outgoing queue is
@@ -53,11 +54,13 @@ class GateLostError(CompanionError, ConnectionError):
 class GateClient:
     """The HeadlandGate of one vehicle (module docstring). Built by `headland_gate`."""
 
-    def __init__(self, vehicle: str, address: str, timeout_s: float, queue_size: int = 64
-                 ) -> None:
+    def __init__(self, vehicle: str, address: str, timeout_s: float, queue_size: int = 64,
+                 server_timeout_s: float | None = None) -> None:
         self.vehicle = vehicle
         self.address = address
         self.timeout_s = timeout_s
+        #: a ping at least every third of the shorter of our deadline and the server's
+        self.ping_period_s = min(timeout_s, server_timeout_s or timeout_s) / 3.0
         self._out: asyncio.Queue[bytes] = asyncio.Queue(queue_size)
         self._held: HeadlandKey | None = None
         self._waiting: HeadlandKey | None = None
@@ -183,9 +186,8 @@ class GateClient:
             self._lose(f"the headland gate at {self.address}: {exc.strerror or exc}")
 
     async def _beat(self) -> None:
-        period_s = self.timeout_s / 3.0
         while self.lost is None:
-            await asyncio.sleep(period_s)
+            await asyncio.sleep(self.ping_period_s)
             self._send({"op": "ping"})
 
 
@@ -221,17 +223,29 @@ async def headland_gate(address: str, vehicle: str, timeout_s: float
         writer.close()
         raise GateLostError(f"the headland gate at {address} refused {vehicle}: "
                             f"{answer.get('error', answer)}")
-    client = GateClient(vehicle, address, timeout_s)
+    deadline = answer.get("heartbeat_timeout_s")
+    client = GateClient(vehicle, address, timeout_s, server_timeout_s=float(deadline)
+                        if isinstance(deadline, int | float) and deadline > 0 else None)
+    body_error: BaseException | None = None
     try:
-        async with asyncio.TaskGroup() as tg:
-            tasks = [tg.create_task(client._read(reader)), tg.create_task(client._write(writer)),
-                     tg.create_task(client._beat())]
-            try:
-                yield client
-            finally:
-                client._lose("closed")
-                for task in tasks:
-                    task.cancel()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tasks = [tg.create_task(client._read(reader)),
+                         tg.create_task(client._write(writer)), tg.create_task(client._beat())]
+                try:
+                    yield client
+                except BaseException as exc:
+                    body_error = exc
+                    raise
+                finally:
+                    client._lose("closed")
+                    for task in tasks:
+                        task.cancel()
+        except BaseExceptionGroup as group_error:
+            # the TaskGroup wraps the body's exception (the tasks raise none): unwrap it
+            if body_error is None or group_error.exceptions != (body_error,):
+                raise
+            raise body_error from None
     finally:
         writer.close()
 

@@ -76,6 +76,9 @@ class HeadlandServer:
     address: tuple[str, int] = ("", 0)
     events: list[GateEvent] = field(default_factory=list)
     log: Callable[[str], None] | None = None
+    #: lines received from each vehicle (ops and pings), and set on every one
+    lines: dict[str, int] = field(default_factory=dict)
+    activity: asyncio.Event = field(default_factory=asyncio.Event)
     _connections: dict[str, _Connection] = field(default_factory=dict)
     _tg: asyncio.TaskGroup | None = None
     _tasks: set[asyncio.Task[None]] = field(default_factory=set)
@@ -124,7 +127,8 @@ class HeadlandServer:
             conn = _Connection(name, out, writer)
             self._connections[name] = conn
             self._event(name, "joined")
-            self._put(out, {"op": "welcome"})
+            self._put(out, {"op": "welcome",
+                            "heartbeat_timeout_s": s.heartbeat_timeout_s})
             while True:
                 try:
                     async with asyncio.timeout(s.heartbeat_timeout_s):
@@ -199,6 +203,8 @@ class HeadlandServer:
         name = conn.vehicle
         now = self._now()
         self.core.heard(name, now)
+        self.lines[name] = self.lines.get(name, 0) + 1
+        self.activity.set()
         ident: int | None = None
         try:
             msg = decode(line)
@@ -239,27 +245,39 @@ async def serve_headlands(host: str = "127.0.0.1", port: int = 0,
     the block ends. GateServerError when the address cannot be served."""
     s = settings if settings is not None else GateServerSettings()
     server = HeadlandServer(s, Reservations(s.heartbeat_timeout_s), log=log)
-    async with asyncio.TaskGroup() as tg:
-        server._tg = tg
-        server._t0 = server._now()
-        try:
-            listener = await asyncio.start_server(server._accept, host, port, limit=MAX_LINE)
-        except OSError as exc:
-            raise GateServerError(f"the headland gate cannot listen on {host}:{port}: "
-                                  f"{exc.strerror or exc}") from None
-        bound = listener.sockets[0].getsockname()
-        server.address = (str(bound[0]), int(bound[1]))
-        try:
-            yield server
-        finally:
-            listener.close()
-            for conn in list(server._connections.values()):
-                server._drop(conn, "the server stopped")
-            for task in list(server._tasks):
-                task.cancel()
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(s.write_timeout_s):
-                    await listener.wait_closed()
+    try:
+        listener = await asyncio.start_server(server._accept, host, port, limit=MAX_LINE)
+    except OSError as exc:
+        raise GateServerError(f"the headland gate cannot listen on {host}:{port}: "
+                              f"{exc.strerror or exc}") from None
+    bound = listener.sockets[0].getsockname()
+    server.address = (str(bound[0]), int(bound[1]))
+    server._t0 = server._now()
+    body_error: BaseException | None = None
+    try:
+        async with asyncio.TaskGroup() as tg:
+            server._tg = tg
+            try:
+                yield server
+            except BaseException as exc:
+                body_error = exc
+                raise
+            finally:
+                listener.close()
+                for conn in list(server._connections.values()):
+                    server._drop(conn, "the server stopped")
+                for task in list(server._tasks):
+                    task.cancel()
+    except BaseExceptionGroup as group_error:
+        # the TaskGroup wraps the body's exception (the tasks raise none): unwrap it
+        if body_error is None or group_error.exceptions != (body_error,):
+            raise
+        raise body_error from None
+    finally:
+        listener.close()
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(s.write_timeout_s):
+                await listener.wait_closed()
 
 
 __all__ = ["GateEvent", "GateServerError", "GateServerSettings", "HeadlandServer",

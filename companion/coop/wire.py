@@ -9,7 +9,9 @@ Vehicle -> server:
 
 Server -> vehicle:
 
-    {"op": "welcome"}                                           the answer to hello
+    {"op": "welcome", "heartbeat_timeout_s": 5.0}               the answer to hello: a
+                                                                vehicle silent this long
+                                                                is dropped
     {"op": "state", "id": 7, "held": [0, "start"] | null, "waiting": ... | null}
     {"op": "state", "held": ..., "waiting": ...}                pushed when it changes
     {"op": "error", "id": 7, "error": "one line"}               a refused op (or hello)

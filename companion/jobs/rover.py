@@ -38,11 +38,22 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from shapely.geometry import Point
 
 from companion.control.rover import RoverController, RoverControllerSettings
 from companion.control.rover_reference import RoverReference
+from companion.coop.client import GateLostError
+from companion.coop.gate import HeadlandGate, OpenGate
+from companion.coop.work import WorkOrder
 from companion.errors import CompanionError
 from companion.jobs.rover_frames import MapFrames, local_origin
+from companion.jobs.rover_gate import (
+    GateSettings,
+    HeadlandGating,
+    HeadlandGeometryError,
+    Visit,
+    headland_visits,
+)
 from companion.jobs.rover_link import (
     WHEEL_MODES,
     RoverFeedback,
@@ -50,6 +61,7 @@ from companion.jobs.rover_link import (
     RoverStepLog,
 )
 from companion.jobs.rover_route import RoverRoute
+from companion.planning.cooperative import Headland, HeadlandKey, read_headlands
 from companion.planning.errors import PlanningError
 from companion.planning.mapdata import VineyardMap
 from companion.planning.outputs import route_mission
@@ -106,6 +118,10 @@ class RoverJobSettings:
     feedback_rate_hz: float = 50.0
     state_wait_s: float = 5.0
     controller: RoverControllerSettings = field(default_factory=RoverControllerSettings)
+    #: with a work order: the headland gate's geometry and speeds (`rover_gate`)
+    gate: GateSettings = field(default_factory=GateSettings)
+    #: the ramp to rest where a route is cut (its last lanes, or parked in the last lane)
+    controller_accel_m_s2: float = 0.5
 
     def __post_init__(self) -> None:
         if self.wheels not in WHEEL_MODES:
@@ -147,6 +163,9 @@ class RoverReport:
     slip: FloatArray
     lanes: tuple[LaneResult, ...]
     job: JobReport | None
+    #: the headland gate's record (`rover_gate.HeadlandGating.summary`), None without a work
+    #: order
+    gate: dict[str, Any] | None = None
 
     @property
     def lanes_driven(self) -> int:
@@ -224,16 +243,19 @@ def _pose_on_map(frames: MapFrames, state: OdometryState) -> tuple[float, float,
     return float(mx[0]), float(my[0]), float(th[0])
 
 
-def plan_from(vmap: VineyardMap, pose_map: tuple[float, float, float], seed: int
-              ) -> tuple[RoverRoute, dict[str, Any], Any]:
-    """Plan the whole route from a map-CRS pose (blocking: run it in a thread). Returns the
-    route, its route.json content and the plan (for `companion.planning.write_outputs`)."""
+def plan_from(vmap: VineyardMap, pose_map: tuple[float, float, float], seed: int,
+              work: WorkOrder | None = None) -> tuple[RoverRoute, dict[str, Any], Any]:
+    """Plan the whole route from a map-CRS pose (blocking: run it in a thread) — over the
+    work order's lanes in its order and entry sides when given, else over every lane in the
+    planner's order. Returns the route, its route.json content and the plan (for
+    `companion.planning.write_outputs`)."""
     from companion.planning.outputs import route_json
     from companion.planning.route import plan_route
 
     start = np.array([pose_map[0] - vmap.origin_xy[0], pose_map[1] - vmap.origin_xy[1],
                       pose_map[2]])
-    plan = plan_route(vmap, np.random.default_rng(seed), start)
+    order = None if work is None else list(zip(work.lanes, work.entry_sides, strict=True))
+    plan = plan_route(vmap, np.random.default_rng(seed), start, lane_order=order)
     data = route_json(plan)
     return RoverRoute.from_json(data, "planned from where the rover stood"), data, plan
 
@@ -290,25 +312,45 @@ def lanes_driven(route: RoverRoute, local_s_m: FloatArray, log: RoverStepLog | F
 async def drive_route(vehicle: Vehicle, runner: OffboardRunner, vmap: VineyardMap,
                       route: RoverRoute | None = None,
                       settings: RoverJobSettings | None = None,
-                      on_planned: Any = None, mission: Mission | None = None) -> RoverReport:
+                      on_planned: Any = None, mission: Mission | None = None,
+                      work: WorkOrder | None = None, gate: HeadlandGate | None = None
+                      ) -> RoverReport:
     """The job (module docstring). `route`: a planned route to drive (else one is planned from
     where the rover is) and `mission` its route.waypoints (uploaded before the drive; with a
     planned route, the plan's own); `on_planned(data, plan)` hears a route planned here (to
-    write its files). Raises `RoverJobError` when it cannot start; after the start everything
-    ends in the report."""
+    write its files). `work`: plan over the work order's lanes (`companion.coop.work`), park
+    at the end of the last one short of its headland, and pass every headland through `gate`
+    (`rover_gate`; None: `OpenGate`). Raises `RoverJobError` when it cannot start; after the
+    start everything ends in the report."""
     s = settings if settings is not None else RoverJobSettings()
     if vmap.crs is None:
         raise RoverJobError(f"{vmap.source}: the map has no CRS (local metres): the rover's "
                             "position cannot be put on it")
+    if work is not None and route is not None:
+        raise RoverJobError("a work order is driven on a route planned from where the rover "
+                            "stands, not on a given route")
     state = await _first_state(vehicle, s.state_wait_s)
     frames = await _frames(vehicle, vmap)
     pose = _pose_on_map(frames, state)
+    headlands: tuple[Headland, ...] = ()
+    if work is not None:
+        gate = gate if gate is not None else OpenGate()
+        try:
+            headlands = read_headlands(vmap)
+        except PlanningError as exc:
+            raise RoverJobError(str(exc)) from None
+        # standing in a headland: ask for it before planning (sim time runs meanwhile)
+        here = _headland_at(headlands, vmap, pose, s.gate.margin_m)
+        if here is not None:
+            gate.request(here)
+            await _sync(gate)
     planned = route is None
     planning_s = None
     if route is None:
         t0 = time.perf_counter()
         try:
-            planned_route, data, plan = await asyncio.to_thread(plan_from, vmap, pose, s.seed)
+            planned_route, data, plan = await asyncio.to_thread(plan_from, vmap, pose, s.seed,
+                                                                work)
         except PlanningError as exc:
             raise RoverJobError(f"no route from where the rover stands ({pose[0]:.2f}, "
                                 f"{pose[1]:.2f} in {frames.crs.to_string()}): {exc}") from None
@@ -322,9 +364,19 @@ async def drive_route(vehicle: Vehicle, runner: OffboardRunner, vmap: VineyardMa
     if s.lanes is not None:
         route = route.first_lanes(min(s.lanes, len(route.lanes)))
     ref, local_s = local_reference(route, frames)
+    gating: HeadlandGating | None = None
+    if work is not None:
+        assert gate is not None
+        try:
+            route, ref, local_s, visits = _park_in_last_lane(route, frames, vmap, headlands,
+                                                             s, local_s)
+        except HeadlandGeometryError as exc:
+            raise RoverJobError(f"the route planned for the work order: {exc}") from None
+        gating = HeadlandGating(visits, gate, s.gate, float(np.abs(route.speed_m_s).max()))
     feedback = RoverFeedback()
     slip = _SlipLog()
-    link = RoverLinkController(RoverController(ref, s.controller), feedback, wheels=s.wheels)
+    link = RoverLinkController(RoverController(ref, s.controller), feedback, wheels=s.wheels,
+                               gating=gating)
     mode = hold_mode(vehicle)
     job: JobReport | None = None
     with contextlib.ExitStack() as stack:
@@ -338,19 +390,120 @@ async def drive_route(vehicle: Vehicle, runner: OffboardRunner, vmap: VineyardMa
             await vehicle.set_message_rate("ACTUATOR_OUTPUT_STATUS", s.feedback_rate_hz)
             await vehicle.set_mode(mode)
             await vehicle.arm()
-        job = await runner.run(link, default_path(vehicle.flavour, vehicle.kind),
-                               HandBack(mode))
+        path = default_path(vehicle.flavour, vehicle.kind)
+        if gating is None:
+            job = await runner.run(link, path, HandBack(mode))
+        else:
+            assert gate is not None
+            syncer = _GateSync(runner, gate)
+            gating.on_sync = syncer.wake
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(syncer.serve())
+                    try:
+                        job = await runner.run(link, path, HandBack(mode))
+                    finally:
+                        syncer.stop()
+            except ExceptionGroup as group_error:  # the job's own (e.g. the controller's)
+                raise group_error.exceptions[0] from None
     lanes = lanes_driven(route, local_s, link.log, s)
     outcome, reason = job.outcome, job.reason
     missing = [ln for ln in lanes if not ln.driven]
-    if outcome is JobOutcome.DONE and missing:
+    if gating is not None and gating.failure is not None:
+        outcome, reason = JobOutcome.ABORTED, f"{gating.failure}; stopped short of it"
+    elif outcome is JobOutcome.DONE and missing:
         outcome = JobOutcome.ABORTED
         reason = (f"{len(missing)} of {len(lanes)} lane(s) not driven: " + "; ".join(
             f"lane {ln.lane}: {ln.reason}" for ln in missing[:3]))
     elif outcome is JobOutcome.DONE:
         reason = (f"{len(lanes)} lane(s) driven, {route.length_m:.0f} m; back in {mode}")
+    gate_record = None
+    if gating is not None:
+        gate_record = gating.summary([_lane_of(route, v.i_in) for v in gating.visits])
     return RoverReport(outcome, reason, route, planned, planning_s, pose, frames, local_s,
-                       link.log.array(), slip.array(), lanes, job)
+                       link.log.array(), slip.array(), lanes, job, gate_record)
+
+
+def _headland_at(headlands: tuple[Headland, ...], vmap: VineyardMap,
+                 pose: tuple[float, float, float], margin_m: float) -> HeadlandKey | None:
+    x, y = pose[0] - vmap.origin_xy[0], pose[1] - vmap.origin_xy[1]
+    for h in headlands:
+        if h.area.buffer(margin_m).contains(Point(x, y)):
+            return h.key
+    return None
+
+
+async def _sync(gate: HeadlandGate) -> None:
+    sync = getattr(gate, "sync", None)
+    if sync is not None:
+        with contextlib.suppress(GateLostError):
+            await sync()
+
+
+def _park_in_last_lane(route: RoverRoute, frames: MapFrames, vmap: VineyardMap,
+                       headlands: tuple[Headland, ...], s: RoverJobSettings,
+                       local_s: FloatArray
+                       ) -> tuple[RoverRoute, RoverReference, FloatArray, tuple[Visit, ...]]:
+    """The route's headland visits; the route cut where the last lane would enter its exit
+    headland (`stop_short_m` before it, at rest), so that the rover parks in its last lane and
+    holds no headland at the end."""
+    visits = headland_visits(route.x_m, route.y_m, local_s, vmap.origin_xy, headlands, s.gate)
+    last_lane = route.lanes[-1]
+    if visits and visits[-1].i_in > last_lane.i0:
+        stop = visits[-1].stop_s_m
+        end = int(np.searchsorted(local_s, stop, side="right")) - 1
+        route = route.cut(max(end, last_lane.i0 + 1), s.controller_accel_m_s2,
+                          parked="in its last lane, short of its exit headland")
+        ref, local_s = local_reference(route, frames)
+        visits = visits[:-1]
+    else:
+        ref, _ = local_reference(route, frames)
+    return route, ref, local_s, visits
+
+
+def _lane_of(route: RoverRoute, index: int) -> dict[str, Any] | None:
+    """The lane a visit leads into (the first lane segment at or after `index`)."""
+    for seg in route.segments:
+        if seg.kind == "lane" and seg.i1 >= index:
+            return {"parcel": seg.parcel, "lane": seg.lane}
+    return None
+
+
+class _GateSync:
+    """Holds the answer to the SITL's next state while the gate is asked (`rover_gate`'s
+    determinism): `wake` from the step (the receive callback) reserves the hold; `serve`
+    takes it over at once and keeps it until `gate.sync()` has answered."""
+
+    def __init__(self, runner: OffboardRunner, gate: HeadlandGate) -> None:
+        self.runner = runner
+        self.gate = gate
+        self._event = asyncio.Event()
+        self._reserved = False
+        self._stopped = False
+        self.holds = 0
+
+    def wake(self) -> None:
+        if not self._reserved and not self._stopped:
+            self.runner.reserve_hold()
+            self._reserved = True
+            self._event.set()
+
+    def stop(self) -> None:
+        self._stopped = True
+        self._event.set()
+
+    async def serve(self) -> None:
+        while True:
+            await self._event.wait()
+            self._event.clear()
+            if self._reserved:
+                async with self.runner.hold():  # takes the reservation over
+                    self._reserved = False
+                    self.holds += 1
+                    if not self._stopped:
+                        await _sync(self.gate)
+            if self._stopped:
+                return
 
 
 __all__ = ["LaneResult", "RoverJobError", "RoverJobSettings", "RoverReport",

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from companion.control.rover import RoverController, RoverState, RoverStatus
 from companion.control.rover_command import RoverCommand, actuator_control_target
 from companion.errors import CompanionError
+from companion.jobs.rover_gate import HeadlandGating
 from companion.rover4ws import RoverGeometry
 from companion.services.offboard import OdometryState
 from mission_io.rover4ws import Rover4wsCommand
@@ -156,7 +157,8 @@ class RoverLinkController:
 
     def __init__(self, controller: RoverController, feedback: RoverFeedback, *,
                  wheels: str = "qp", rest_speed_m_s: float = 0.02,
-                 rest_wheel_rad_s: float = 0.05) -> None:
+                 rest_wheel_rad_s: float = 0.05, gating: HeadlandGating | None = None
+                 ) -> None:
         if wheels not in WHEEL_MODES:
             raise RoverLinkError(f"wheels must be one of {', '.join(WHEEL_MODES)}, got "
                                  f"{wheels!r}")
@@ -174,6 +176,8 @@ class RoverLinkController:
         self._rest_wheel = rest_wheel_rad_s
         self._last_cmd: RoverCommand | None = None
         self._done = False
+        #: the headland gate's speed limit (`rover_gate`), None: no gate
+        self.gating = gating
 
     @property
     def done(self) -> bool:
@@ -204,12 +208,26 @@ class RoverLinkController:
         if self.wheels == "equal":
             omega = status.speed_cmd_m_s / self.geometry.wheel_radius_m
             command = command._replace(wheel_speeds_rad_s=(omega, omega, omega, omega))
+        gating = self.gating
+        if gating is not None:
+            # held short of a headland: every wheel scaled by one factor, which keeps the
+            # QP's slip-free ratios (its solution is linear in the speed asked,
+            # companion.control.rover_wheels) while the steering tracks the reference
+            limit = gating.step(seen.time_s, status.projection.s_m, seen.speed_m_s)
+            asked = abs(status.speed_cmd_m_s)
+            if asked > limit:
+                c = limit / asked
+                fl, fr, rl, rr = command.wheel_speeds_rad_s
+                command = command._replace(wheel_speeds_rad_s=(fl * c, fr * c, rl * c,
+                                                               rr * c))
+                status = status._replace(speed_cmd_m_s=status.speed_cmd_m_s * c)
         msg = actuator_control_target(command, state.time_usec)
         self._last_cmd = command
         self.last_status = status
         fb = self.feedback
-        if status.done and abs(seen.speed_m_s) < self._rest_speed and max(
-                abs(w) for w in fb.wheel_speeds_rad_s) < self._rest_wheel:
+        at_rest = abs(seen.speed_m_s) < self._rest_speed and max(
+            abs(w) for w in fb.wheel_speeds_rad_s) < self._rest_wheel
+        if at_rest and (status.done or (gating is not None and gating.failure is not None)):
             self._done = True
         cpu_us = (time.thread_time_ns() - t_cpu) / 1e3
         wall_us = (time.perf_counter_ns() - t_wall) / 1e3

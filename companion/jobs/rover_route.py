@@ -175,14 +175,22 @@ class RoverRoute:
                                  f"with {len(lanes)}")
         if count == len(lanes):
             return self
-        last = lanes[count - 1]
-        end = last.i1 + 1
+        return self.cut(lanes[count - 1].i1, accel_m_s2, truncated_to_lanes=count)
+
+    def cut(self, last: int, accel_m_s2: float = 0.5, **note: Any) -> RoverRoute:
+        """The route up to sample `last` (inclusive; the segment it falls in ends there), the
+        speed ramped down to rest there at `accel_m_s2`; `note` goes into the summary."""
+        if not 1 <= last < self.size:
+            raise RouteFileError(self.source, f"cannot cut a route of {self.size} samples at "
+                                 f"sample {last}")
+        end = last + 1
         s = self.arc_length_m()[:end]
         speed = self.speed_m_s[:end].copy()
         brake = np.sqrt(2.0 * accel_m_s2 * np.maximum(s[-1] - s, 0.0))
         speed = np.sign(speed) * np.minimum(np.abs(speed), brake)
-        segments = tuple(seg for seg in self.segments if seg.i1 <= last.i1)
-        summary = dict(self.summary, truncated_to_lanes=count)
+        segments = tuple(seg if seg.i1 <= last else replace(seg, i1=last)
+                         for seg in self.segments if seg.i0 < last or seg.i1 <= last)
+        summary = dict(self.summary, **note)
         return replace(self, t_s=self.t_s[:end], x_m=self.x_m[:end], y_m=self.y_m[:end],
                        theta_rad=self.theta_rad[:end], speed_m_s=speed,
                        curvature_1_m=self.curvature_1_m[:end],

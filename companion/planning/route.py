@@ -25,6 +25,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -358,10 +359,14 @@ def _check_start(m: VineyardMap, g: RoverGeometry, pose: FloatArray) -> None:
 
 
 def plan_route(m: VineyardMap, rng: np.random.Generator, start: FloatArray | None = None,
-               geometry: RoverGeometry | None = None, settings: RouteSettings | None = None
+               geometry: RoverGeometry | None = None, settings: RouteSettings | None = None,
+               lane_order: Sequence[tuple[tuple[int, int], str]] | None = None
                ) -> RoutePlan:
     """Plan the route (module docstring). `start`: (x, y, theta) local frame, or None for the
-    default (the entry mouth of the first lane, heading into it)."""
+    default (the entry mouth of the first lane, heading into it). `lane_order`: drive these
+    lanes ((parcel, lane), entry side) in this order instead of every lane in the order step
+    3 chooses (a work order, `companion.coop.work`); RouteError naming a lane the map does
+    not have or the rover does not fit."""
     t_begin = time.perf_counter()
     g = geometry if geometry is not None else RoverGeometry()
     s = settings if settings is not None else RouteSettings()
@@ -380,6 +385,13 @@ def plan_route(m: VineyardMap, rng: np.random.Generator, start: FloatArray | Non
     plan_order: list[tuple[LanePass, str]] = []
     orders: list[dict[str, Any]] = []
     here = start
+    if lane_order is not None:
+        plan_order = _given_order(passes, lane_order)
+        orders.append({"parcel": plan_order[0][0].parcel, "chosen": "given",
+                       "turns_s": None, "candidates_turns_s": {},
+                       "lanes": [p.lane for p, _ in plan_order],
+                       "first_side": plan_order[0][1]})
+        by_parcel = {}
     for parcel in sorted(by_parcel):
         lanes = sorted(by_parcel[parcel], key=lambda p: p.lane)
         n = len(lanes)
@@ -496,6 +508,23 @@ def plan_route(m: VineyardMap, rng: np.random.Generator, start: FloatArray | Non
                      tuple(connections), ref, tuple(builder.segments), tuple(orders), start,
                      start_source, worst, max(builder.gaps, default=0.0),
                      time.perf_counter() - t_begin, timings)
+
+
+def _given_order(passes: list[LanePass], lane_order: Sequence[tuple[tuple[int, int], str]]
+                 ) -> list[tuple[LanePass, str]]:
+    by_key = {p.key: p for p in passes}
+    out = []
+    for key, side in lane_order:
+        if side not in OTHER:
+            raise RouteError(f"lane {key[1]} of parcel {key[0]}: entry side {side!r} is not "
+                             "start or end")
+        if key not in by_key:
+            raise RouteError(f"lane {key[1]} of parcel {key[0]}: not a lane of the map the "
+                             "rover fits")
+        out.append((by_key[key], side))
+    if not out or len({p.key for p, _ in out}) != len(out):
+        raise RouteError("a lane order needs one or more lanes, each once")
+    return out
 
 
 def _order_info(parcel: int, lanes: list[LanePass], order: Order, scores: dict[str, float],
