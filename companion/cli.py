@@ -1,6 +1,7 @@
 """`companion`: the command line of the `companion` package.
 
     companion run --vehicle V --connect URL ...   run a vehicle's job, then hand it back
+    companion field --map DIR --rover URL --copter URL --out DIR   rover + quadrotor in the field
     companion map synth ...     synthetic vineyard point clouds (with ground truth)
     companion map build ...     point cloud -> rows -> light meshes -> occupancy map
     companion plan ...          the 4WS rover's route through a map (lanes, turns, reference)
@@ -15,6 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from companion.campaign.cli import add_campaign_command, run_campaign_command
+from companion.coop.field import add_field_command, run_field_command
 from companion.mapping.cli import add_map_commands, run_map_command
 from companion.planning.cli import add_plan_command, run_plan_command
 from companion.report.cli import add_report_command, run_report_command
@@ -29,6 +31,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="companion", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     add_run_command(sub)
+    add_field_command(sub)
     add_map_commands(sub)
     add_plan_command(sub)
     add_campaign_command(sub)
@@ -45,6 +48,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_plan_command(args)
     if args.command == "run":
         return run_command(args)
+    if args.command == "field":
+        return run_field_command(args)
     if args.command == "campaign":
         return run_campaign_command(args)
     if args.command == "report":

@@ -98,9 +98,10 @@ class GateClient:
     def held(self) -> HeadlandKey | None:
         return self._held if self.lost is None else None
 
-    async def sync(self) -> None:
+    async def sync(self, timeout_s: float | None = None) -> None:
         """Every op so far answered, the state the server's now; GateLostError (and the gate
-        lost) when no answer comes within `timeout_s`."""
+        lost) when no answer comes within `timeout_s` (None: the gate's)."""
+        wait_s = self.timeout_s if timeout_s is None else timeout_s
         if self.lost is not None:
             raise GateLostError(self.lost)
         loop = asyncio.get_running_loop()
@@ -109,11 +110,11 @@ class GateClient:
         self._pings[ident] = waiter
         self.syncs += 1
         try:
-            async with asyncio.timeout(self.timeout_s):
+            async with asyncio.timeout(wait_s):
                 await waiter
         except TimeoutError:
             self._lose(f"the headland gate at {self.address} did not answer within "
-                       f"{self.timeout_s:g} s")
+                       f"{wait_s:g} s")
         finally:
             self._pings.pop(ident, None)
         if self.lost is not None:

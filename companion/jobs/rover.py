@@ -433,11 +433,18 @@ def _headland_at(headlands: tuple[Headland, ...], vmap: VineyardMap,
     return None
 
 
+#: how long a held state waits for the gate's answer: less than the loop runner's 3 s without
+#: a state (RunnerSettings.state_timeout_s), after which it would give the job up
+SYNC_WAIT_S = 2.0
+
+
 async def _sync(gate: HeadlandGate) -> None:
+    """A networked gate's round trip (`GateClient.sync`; OpenGate has none); a gate that does
+    not answer is lost, which the rover's gating turns into a stop short of the headland."""
     sync = getattr(gate, "sync", None)
     if sync is not None:
         with contextlib.suppress(GateLostError):
-            await sync()
+            await sync(SYNC_WAIT_S)
 
 
 def _park_in_last_lane(route: RoverRoute, frames: MapFrames, vmap: VineyardMap,

@@ -24,7 +24,8 @@ controller's projection on the reference, local arc length):
 Determinism (lockstep): every step that requests or releases, and every step at which the
 limit is lower than the route's top speed while the visit is not granted (braking for it or
 stopped), calls `on_sync`: the job then holds the answer to the SITL's *next* state until the
-gate has answered a ping (`companion.coop.client.GateClient.sync`), so that state's step sees
+gate has answered a ping (`companion.coop.client.GateClient.sync`, at most 2 s: a gate that
+does not answer is lost), so that state's step sees
 the server's state as it was while simulated time stood still. A grant therefore takes effect
 at the first step after the server made it; with both vehicles in one clock group
 (`sitl --clock-group`) a release at simulated time T is seen by the other vehicle by
