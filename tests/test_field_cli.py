@@ -10,18 +10,33 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 import pytest
 from field_support import small_block
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from shapely.geometry import box
 
 from companion.cli import main as companion_main
-from companion.coop.field import VehicleRun, lanes_on_track, motion_span, run_companions
+from companion.coop.field import (
+    FieldInputs,
+    VehicleRun,
+    judge,
+    lanes_on_track,
+    motion_span,
+    run_companions,
+)
 from companion.coop.work import read_work_order
 from companion.planning.cooccupancy import Track
-from companion.planning.cooperative import Headland, LaneWork
+from companion.planning.cooperative import (
+    Headland,
+    LaneWork,
+    lane_works,
+    read_headlands,
+    split_work,
+)
+from companion.planning.mapdata import VineyardMap, load_map
 from conftest import LISTENING
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -138,3 +153,61 @@ def test_lanes_on_track_and_motion_span() -> None:
     span = motion_span(on_1)
     assert span is not None and 2.0 < span[0] < 3.0 and 37.5 < span[1] < 38.2
     assert motion_span(Track("d", t, np.zeros_like(t), np.zeros_like(t))) is None
+
+
+def _write_track(path: Path, vmap: VineyardMap, sysid: int, lines: list[np.ndarray],
+                 speed_m_s: float, t0_s: float) -> None:
+    """A tlog of GLOBAL_POSITION_INT at 10 Hz along `lines` one after the other (straight
+    between them), from time t0_s on."""
+    pts = np.vstack(lines)
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.arange(0.0, s[-1] / speed_m_s, 0.1)
+    x, y = np.interp(t * speed_m_s, s, pts[:, 0]), np.interp(t * speed_m_s, s, pts[:, 1])
+    lon, lat = vmap.to_lonlat(x, y)
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    with open(path, "wb") as f:
+        for k in range(len(t)):
+            msg = mavlink.MAVLink_global_position_int_message(
+                int((t0_s + t[k]) * 1000), round(float(lat[k]) * 1e7),
+                round(float(lon[k]) * 1e7), 0, 0, 0, 0, 0, 0)
+            f.write(int((t0_s + t[k]) * 1e6).to_bytes(8, "big"))
+            f.write(msg.pack(mav))
+
+
+def test_the_judge_on_recorded_tracks(tmp_path: Path) -> None:
+    """Tracks that work each vehicle's lanes: pass; the quadrotor in the start headland
+    while the rover is still there: the co-occupancy is found and it fails."""
+    vmap = load_map(small_block())
+    headlands = read_headlands(vmap)
+    lanes = lane_works(vmap, headlands)
+    plan = split_work(lanes)
+    by_key = {ln.key: ln for ln in lanes}
+
+    def lines(v: str) -> list[np.ndarray]:
+        w = plan.work[v]
+        return [by_key[k].line if side == "start" else by_key[k].line[::-1]
+                for k, side in zip(w.lanes, w.entry_sides, strict=True)]
+
+    runs = {v: VehicleRun(v, [], status=0) for v in ("rover", "copter")}
+
+    def judged(copter_t0_s: float) -> dict[str, Any]:
+        _write_track(tmp_path / "rover.tlog", vmap, 1, lines("rover"), 1.2, 0.0)
+        _write_track(tmp_path / "copter.tlog", vmap, 2, lines("copter"), 3.0, copter_t0_s)
+        inputs = FieldInputs(str(small_block()), vmap, {}, tmp_path, 1, 10.0,
+                             {"rover": tmp_path / "rover.tlog",
+                              "copter": tmp_path / "copter.tlog"})
+        return judge(inputs, plan, lanes, headlands, runs, "", [])
+
+    apart = judged(6.0)  # the quadrotor enters once the rover has left, and is ahead of it
+    assert apart["pass"], apart["checks"]
+    assert apart["vehicles"]["rover"]["lanes_worked"] == [list(k) for k in
+                                                          plan.work["rover"].lanes]
+    assert sorted(map(tuple, apart["vehicles"]["copter"]["lanes_worked"])) == sorted(
+        plan.work["copter"].lanes)
+    assert apart["co_occupancy"]["count"] == 0
+    assert apart["makespan_s"] > 20.0
+    together = judged(0.0)  # both enter the start headland at once
+    assert not together["pass"]
+    assert together["co_occupancy"]["count"] >= 1
+    assert together["co_occupancy"]["intervals"][0]["side"] == "start"

@@ -337,19 +337,28 @@ def _job_metrics(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
+#: each job's own section of its metrics.json (the rover's `rover`, the quadrotor's map job's
+#: `flight`) and what field.json takes of it: tracking errors and clearances
+SECTIONS = {"rover": ("rover", ("lanes", "cross_track_m", "clearance")),
+            "copter": ("flight", ("lanes", "lane_cross_track_max_m", "lane_height_error_max_m",
+                                  "lane_speed_m_s", "min_row_distance_m",
+                                  "return_min_clearance_m", "landing_distance_m"))}
+
+
 def _vehicle_section(vehicle: str, metrics: dict[str, Any] | None) -> dict[str, Any]:
     """What field.json takes of a job's metrics.json: its outcome and, from its vehicle's
-    section (`rover`, `copter`), the gate's waits, tracking errors and clearances."""
+    section (`SECTIONS`), the gate's waits (`gate`), tracking errors and clearances."""
     if metrics is None:
         return {"metrics": None}
-    raw = metrics.get(vehicle)
+    name, keys = SECTIONS[vehicle]
+    raw = metrics.get(name, metrics.get(vehicle))
     section: dict[str, Any] = raw if isinstance(raw, dict) else {}
     gate = section.get("gate") if isinstance(section.get("gate"), dict) else None
     out: dict[str, Any] = {"outcome": metrics.get("outcome"), "reason": metrics.get("reason"),
                            "vehicle_s": (metrics.get("durations") or {}).get("vehicle_s"),
                            "waits": None if gate is None else gate.get("waits"),
                            "wait_s": None if gate is None else gate.get("wait_s")}
-    for key in ("lanes", "cross_track_m", "tracking", "clearance"):
+    for key in keys:
         if key in section:
             value = section[key]
             if key == "cross_track_m" and isinstance(value, dict):
