@@ -73,8 +73,9 @@ SCHEMA = "companion.field/1"
 RUN_VEHICLE = {"rover": "rover4ws", "copter": "copter"}
 #: a lane counts as worked when the track passes within this of its line...
 LANE_TOLERANCE_M = 0.5
-#: ... along this fraction of its length between the headlands
-LANE_COVERAGE = 0.95
+#: ... along this fraction of its length between the headlands (the rover parks in its last
+#: lane with its CoG 1.3 m short of the headland: `companion.jobs.rover_gate`)
+LANE_COVERAGE = 0.9
 STOP_GRACE_S = 15.0
 
 

@@ -23,6 +23,12 @@ it offboard through the rows, stop, and hand the rover back to its autopilot's H
    the lane's start to its end (`end_tolerance_m`) staying within `lane_tolerance_m` of it. Done
    when every lane of the route (as driven: the first `lanes` with that option) was.
 
+5. With a work order (`work`, `companion.coop.work`): the route is planned over exactly its
+   lanes, in its order, from their entry sides, and cut so that the rover parks in its last
+   lane short of that lane's exit headland; every headland it enters is passed through the
+   headland gate (`rover_gate`: asked ahead, a smooth stop short of it until granted, released
+   inside the next lane), the gate's record in the report (`gate`).
+
 Every time is the vehicle's (the states' time_usec); nothing here reads the wall clock except
 to report how long planning took.
 """
