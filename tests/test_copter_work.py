@@ -1,7 +1,7 @@
 """`companion run --vehicle copter --map DIR --work FILE`: the quadrotor flies exactly the work
 order's lanes, in its order, each entered from its side — read off the SITL's own recorded
-track (lockstep, seeded) — with its usual bounds; a bad work order (or --headlands, whose
-client is not in this build) is one line and exit 2, before anything is connected."""
+track (lockstep, seeded) — with its usual bounds; a bad work order (or --headlands address)
+is one line and exit 2, before anything is connected."""
 
 from __future__ import annotations
 
@@ -80,14 +80,13 @@ def test_a_bad_work_order_is_one_line_and_exit_2(content: str, says: str, tmp_pa
     assert says in lines[0] and str(path) in lines[0]
 
 
-def test_headlands_without_the_client_is_one_line_and_exit_2(
+def test_a_bad_headlands_address_is_one_line_and_exit_2(
         capsys: pytest.CaptureFixture[str]) -> None:
     status, err = run_main(["run", "--vehicle", "copter", "--connect", "udpin:127.0.0.1:0",
                             "--map", str(map_dir("angle_37")), "--headlands",
-                            "127.0.0.1:5790"], capsys)
+                            "127.0.0.1"], capsys)
     assert status == 2
-    assert err.strip() == ("companion run: --headlands: the headland gate client is not in "
-                           "this build")
+    assert err.strip() == "companion run: --headlands: expected HOST:PORT, got '127.0.0.1'"
 
 
 def test_work_is_refused_by_the_mission_jobs(capsys: pytest.CaptureFixture[str],

@@ -235,29 +235,6 @@ def test_a_failing_companion_fails_its_phase_and_stops_everything(
     assert demo.sup.children[1].status == 0  # the SITL stopped cleanly (SIGTERM)
 
 
-def test_the_field_phase_without_companion_field_fails_in_one_line(tmp_path: Path) -> None:
-    """On a build without `companion field` the field phase fails with one line and exit 1,
-    after starting (and then stopping) the rover's and the quadrotor's SITLs."""
-    if phases.companion_has("field"):
-        pytest.skip("this build has `companion field`: its own tests run the phase")
-    out = tmp_path / "out"
-    (out / "map" / "seen" / "map").mkdir(parents=True)
-    (out / "map" / "seen" / "map" / "rows.geojson").write_text("{}")
-    done = subprocess.run([sys.executable, "-m", "companion", "demo", "--phases", "field",
-                           "--out", str(out)], cwd=ROOT, capture_output=True, text=True,
-                          timeout=600, check=False)
-    assert done.returncode == 1, done.stderr
-    assert "Traceback" not in done.stderr
-    assert ("companion demo: field: `companion field` is not in this build: the field phase "
-            "cannot run (--phases survey,map runs the others)\n") in done.stderr
-    procs = _processes(out)
-    assert [p["name"] for p in procs] == ["clock-group", "sitl-rover", "sitl-copter"]
-    assert not any(_alive(p["pid"]) for p in procs)
-    metrics = load_metrics(out / "metrics.json")
-    assert [(p.name, p.passed) for p in metrics.phases] == [("field", False)]
-    assert "`companion field` is not in this build" in metrics.phases[0].summary
-
-
 def test_sigint_stops_every_process_and_says_so(tmp_path: Path) -> None:
     """In real time (--realtime: the port a ground station connects to is printed) the demo is
     stopped by SIGINT while the plane flies: every process is stopped, exit 1, and

@@ -36,18 +36,6 @@ HOST = "127.0.0.1"
 QUANTUM_MS = 20
 
 
-def companion_has(subcommand: str) -> bool:
-    """Whether this build's `companion` command line has `subcommand`."""
-    import argparse
-
-    from companion.cli import _parser
-
-    for action in _parser()._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return subcommand in action.choices
-    return False  # pragma: no cover - the parser always has subcommands
-
-
 def _py(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
@@ -253,9 +241,6 @@ class Demo:
         return await self._phase("field", self._field)
 
     async def _field(self, result: PhaseResult, bar: PhaseProgress) -> None:
-        if not companion_has("field"):
-            raise PhaseError("`companion field` is not in this build: the field phase cannot "
-                             "run (--phases survey,map runs the others)")
         if not (self.layout.map / "rows.geojson").is_file():
             raise PhaseError(f"the field phase needs the map {self.layout.map} (run the map "
                              "phase first)")
@@ -272,4 +257,4 @@ class Demo:
             raise PhaseError(f"companion field failed: {job.describe_exit()}")
 
 
-__all__ = ["Demo", "companion_has"]
+__all__ = ["Demo"]

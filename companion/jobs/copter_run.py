@@ -10,8 +10,8 @@ canopy by 1 m: the message says where, and from what `--return-agl-m` it would).
 `--work FILE` (a work order, `companion.coop.work`) flies exactly its lanes, in its order, each
 entered from its side; `--headlands HOST:PORT` names the headland gate the job holds short of
 each headland by (`companion.jobs.copter_gate`): without it the job is alone in the field
-(`OpenGate`); the networked gate client is not in this build (`headland_gate_opener` is the
-one place it goes).
+(`OpenGate`); with it, `companion.coop.client.headland_gate` (`headland_gate_opener` is the
+one place it is chosen).
 
 `--out DIR` gets `run.tlog`, `telemetry.csv` (one row per ODOMETRY), `metrics.json` (outcome,
 durations, states, mode changes and the flight's figures from the companion's own steps:
@@ -41,7 +41,9 @@ import numpy as np
 
 from companion.control.copter_metrics import flight_metrics
 from companion.control.copter_mpc import CopterPlanSource, design_copter
+from companion.coop.client import headland_gate
 from companion.coop.gate import HeadlandGate, OpenGate
+from companion.coop.wire import GateWireError, parse_address
 from companion.coop.work import WorkOrder, WorkOrderError, read_work_order
 from companion.errors import VehicleError
 from companion.guidance.copter_reference import CopterReferenceSettings
@@ -76,10 +78,15 @@ GateOpener = Callable[[Vehicle], AbstractAsyncContextManager[HeadlandGate]]
 
 def headland_gate_opener(args: argparse.Namespace) -> GateOpener:
     """The one place the headland gate is chosen: without --headlands, `OpenGate` (alone in
-    the field); with it, the networked client — not in this build yet, so a RunInputError."""
+    the field); with it, the networked client of `companion field`'s gate."""
     if args.headlands is None:
         return lambda vehicle: contextlib.nullcontext(OpenGate())
-    raise RunInputError("--headlands: the headland gate client is not in this build")
+    try:
+        parse_address(args.headlands)
+    except GateWireError as exc:
+        raise RunInputError(str(exc)) from None
+    address, timeout_s = args.headlands, args.timeout_s
+    return lambda vehicle: headland_gate(address, "copter", timeout_s)
 
 
 @dataclass(frozen=True, eq=False)
