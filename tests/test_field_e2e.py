@@ -78,23 +78,28 @@ def test_rover_and_quadrotor_share_the_lanes_never_one_headland(tmp_path: Path) 
         assert group.stdout is not None
         line = group.stdout.readline().decode()
         host_port = line.rsplit("udp:", 1)[1].split()[0]
+        # the rover at lane 0's start mouth, the quadrotor in the end headland (copter_home):
+        # companion field is told where they stand, so each enters its first lane there
+        rover_home = mouth(vmap, 0, "start")
+        copter_at = copter_home(folder)
         field = subprocess.Popen(
             [sys.executable, "-m", "companion", "field", "--map", str(folder), "--rover",
              "udpin:127.0.0.1:0", "--copter", "udpin:127.0.0.1:0", "--out", str(out),
-             "--timeout-s", "1500"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             "--timeout-s", "1500", "--rover-start", f"{rover_home[0]!r},{rover_home[1]!r}",
+             "--copter-start", "{!r},{!r}".format(*copter_at)],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(field)
         assert field.stdout is not None
         ports = read_ports(field.stdout, ("rover", "copter"), 120.0, seen)
-        # the homes below are chosen for this split (copter_home)
         split = json.loads((out / "plan.json").read_text())["work"]
         assert split["rover"] == {"lanes": [[0, 0]], "entry_sides": ["start"]}, split
-        rover_home = mouth(vmap, 0, "start")
+        assert split["copter"]["entry_sides"][0] == "end", split
         sitls = {
             "rover": ["--vehicle", "rover4ws", "--sysid", "1", "--home",
                       f"{rover_home[0]!r},{rover_home[1]!r},,"
                       f"{into_lane_deg(vmap, 0, 'start')!r}"],
             "copter": ["--vehicle", "copter", "--sysid", "2", "--home",
-                       "{!r},{!r}".format(*copter_home(folder))],
+                       "{!r},{!r}".format(*copter_at)],
         }
         tlogs = {v: tmp_path / f"{v}.sitl.tlog" for v in sitls}
         for v, args in sitls.items():

@@ -30,6 +30,7 @@ from companion.planning.cooperative import (
     VehicleWork,
     schedule,
     split_work,
+    starts_from,
 )
 from companion.planning.mapdata import DEFAULT_VALUES, ObstacleReading, VineyardMap
 from mission_io.geo import LocalFrame
@@ -120,6 +121,26 @@ def test_the_split_balances_the_two_and_no_other_cut_finishes_earlier() -> None:
                                        tuple(["end", "start"] * 4)[:len(keys) - k])}
         other = max(seg.end_s for seg in schedule(alone, by_key, SplitSettings()))
         assert plan.makespan_s <= other + 1e-6
+
+
+@pytest.mark.parametrize("rover_xy, copter_xy", [((-5.0, 0.0), (55.0, 17.5)),
+                                                  ((55.0, 17.5), (-5.0, 0.0))])
+def test_each_vehicle_starts_in_the_headland_and_at_the_edge_it_stands_at(
+        rover_xy: tuple[float, float], copter_xy: tuple[float, float]) -> None:
+    """A vehicle put down in one headland enters its first lane there, and the rover takes
+    the edge it stands at: neither crosses the parcel (the quadrotor: the canopy) to begin."""
+    lanes = [lane(i) for i in range(8)]
+    starts = starts_from(HEADLANDS, lanes, {"rover": np.array(rover_xy),
+                                            "copter": np.array(copter_xy)})
+    plan = split_work(lanes, starts=starts)
+    side = {v: "start" if xy[0] < 0 else "end" for v, xy in
+            (("rover", rover_xy), ("copter", copter_xy))}
+    for v in ("rover", "copter"):
+        assert plan.work[v].entry_sides[0] == side[v]
+    rover_lanes = {k[1] for k in plan.work["rover"].lanes}
+    assert (0 in rover_lanes) == (rover_xy[1] == 0.0)
+    assert overlaps(plan.segments, SplitSettings().gap_s) == []
+    assert plan.candidates == (8 + 1) * 1 * 1
 
 
 def test_random_layouts_never_share_a_headland_in_the_plan() -> None:

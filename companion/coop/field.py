@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import signal
@@ -55,11 +56,13 @@ from companion.errors import CompanionError
 from companion.planning.cooccupancy import Track, TrackError, report, track_from_tlog
 from companion.planning.cooperative import (
     CooperativePlan,
+    FloatArray,
     Headland,
     LaneWork,
     lane_works,
     read_headlands,
     split_work,
+    starts_from,
 )
 from companion.planning.errors import PlanningError
 from companion.planning.mapdata import VineyardMap, load_map
@@ -103,6 +106,11 @@ def add_field_command(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--connect-timeout-s", type=float, default=60.0, metavar="S",
                         help="how long each companion waits for its vehicle's heartbeat "
                              "(companion run --timeout; default 60)")
+    parser.add_argument("--rover-start", metavar="LAT,LON",
+                        help="where the rover stands: its first lane is entered from the "
+                             "headland nearest to it (default: either)")
+    parser.add_argument("--copter-start", metavar="LAT,LON",
+                        help="where the quadrotor stands (its home), likewise")
     parser.add_argument("--rover-tlog", metavar="FILE",
                         help="the rover SITL's own .tlog to judge (default: the companion's "
                              "run.tlog)")
@@ -123,6 +131,8 @@ class FieldInputs:
     timeout_s: float
     tlogs: dict[str, Path | None]
     connect_timeout_s: float = 60.0
+    #: where each vehicle stands, the map's local frame (those given)
+    starts: dict[str, FloatArray] = dataclasses.field(default_factory=dict)
 
 
 def field_inputs(args: argparse.Namespace) -> FieldInputs:
@@ -142,8 +152,24 @@ def field_inputs(args: argparse.Namespace) -> FieldInputs:
     tlogs: dict[str, Path | None] = {}
     for v, given in (("rover", args.rover_tlog), ("copter", args.copter_tlog)):
         tlogs[v] = Path(given) if given is not None else None
+    starts: dict[str, FloatArray] = {}
+    for v, given in (("rover", args.rover_start), ("copter", args.copter_start)):
+        if given is not None:
+            starts[v] = _start(vmap, f"--{v}-start", given)
     return FieldInputs(args.map, vmap, {"rover": args.rover, "copter": args.copter}, out,
-                       args.seed, args.timeout_s, tlogs, args.connect_timeout_s)
+                       args.seed, args.timeout_s, tlogs, args.connect_timeout_s, starts)
+
+
+def _start(vmap: VineyardMap, name: str, text: str) -> FloatArray:
+    """LAT,LON (degrees) in the map's local frame."""
+    try:
+        lat, lon = (float(part) for part in text.split(","))
+    except ValueError:
+        raise FieldInputError(f"{name}: expected LAT,LON in degrees, got {text!r}") from None
+    if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
+        raise FieldInputError(f"{name}: {text!r} is not a latitude,longitude")
+    x, y = vmap.from_lonlat(np.array([lon]), np.array([lat]))
+    return np.array([float(x[0]), float(y[0])])
 
 
 # ------------------------------------------------------------------------------ the run
@@ -454,7 +480,7 @@ def run_field(inputs: FieldInputs) -> int:
     out.mkdir(parents=True, exist_ok=True)
     headlands = read_headlands(inputs.map)
     lanes = lane_works(inputs.map, headlands)
-    plan = split_work(lanes)
+    plan = split_work(lanes, starts=starts_from(headlands, lanes, inputs.starts))
     write_text_atomic(out / "plan.json", json.dumps(plan.to_dict(), indent=1) + "\n")
     orders: dict[str, Path] = {}
     for v, order in work_orders(plan).items():

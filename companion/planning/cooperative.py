@@ -28,6 +28,10 @@ the next lane line leaves it (the lane ends between the polygon's edge and the m
    more lanes to the rover;
 3. each vehicle's lanes are ordered by `order.choose_order` on its own turn times (both
    entry sides are tried: the schedule decides);
+   Where the vehicles stand, when known (`starts_from`, `companion field --rover-start
+   --copter-start`), narrows 2-3: the rover's edge is the one it stands nearer to than the
+   quadrotor, and each vehicle enters its first lane from the headland it stands in (a
+   quadrotor put down in one headland would otherwise cross the canopy to the other);
 4. `schedule`: the two vehicles' headland visits are each a reservation of that headland; they
    are granted in order of request, never overlapping and `gap_s` apart. A vehicle whose
    headland is taken waits *inside its lane*, stopped short of the headland (for the first
@@ -514,13 +518,57 @@ def _order(vehicle: str, keys: list[LaneKey], est: _Estimates, first_side: str
     return VehicleWork(vehicle, tuple(out_keys), tuple(sides))
 
 
-def split_work(lanes: Sequence[LaneWork], settings: SplitSettings | None = None
-               ) -> CooperativePlan:
-    """Assign, order and schedule every lane (module docstring: the rule). PlanningError
-    when there are no lanes."""
+def start_side(headlands: Sequence[Headland], xy: FloatArray) -> str:
+    """The side of the headland nearest to `xy` (inside one: that one's) — where a vehicle
+    standing at `xy` enters its first lane from: a vehicle put down in one headland does not
+    start by crossing the rows to the other (the quadrotor would fly through the canopy)."""
+    if not headlands:
+        raise PlanningError("the map has no headlands to start from")
+    p = Point(float(xy[0]), float(xy[1]))
+    return min(headlands, key=lambda h: h.area.distance(p)).side
+
+
+@dataclass(frozen=True)
+class Starts:
+    """What is known of where the vehicles stand (`starts_from`): the side each enters its
+    first lane from, and whether the rover takes the first edge's lanes (None: either)."""
+
+    sides: dict[str, str] = field(default_factory=dict)
+    rover_first: bool | None = None
+
+
+def starts_from(headlands: Sequence[Headland], lanes: Sequence[LaneWork],
+                xy: dict[str, FloatArray]) -> Starts:
+    """`Starts` for the vehicles standing at `xy` (the map's local frame; those known): each
+    enters from its nearest headland (`start_side`), and the rover takes the edge it stands
+    nearer to than the quadrotor does (alone: the nearer edge), so neither crosses the
+    parcel to begin."""
+    fits = sorted((ln for ln in lanes if ln.rover_fits), key=lambda ln: ln.key)
+    sides = {v: start_side(headlands, p) for v, p in xy.items()}
+    if not fits or "rover" not in xy:
+        return Starts(sides)
+
+    def lean(p: FloatArray) -> float:  # > 0: nearer the first edge
+        pt = Point(float(p[0]), float(p[1]))
+        return (LineString(fits[-1].line).distance(pt) - LineString(fits[0].line).distance(pt))
+
+    other = lean(xy["copter"]) if "copter" in xy else 0.0
+    return Starts(sides, lean(xy["rover"]) >= other)
+
+
+def split_work(lanes: Sequence[LaneWork], settings: SplitSettings | None = None,
+               starts: Starts | None = None) -> CooperativePlan:
+    """Assign, order and schedule every lane (module docstring: the rule) under what is
+    known of the vehicles' starts (`starts_from`). PlanningError when there are no lanes."""
     s = settings if settings is not None else SplitSettings()
     if not lanes:
         raise PlanningError("no lanes to split")
+    known = starts if starts is not None else Starts()
+    given = known.sides
+    for v, side in given.items():
+        if v not in VEHICLES or side not in SIDES:
+            raise PlanningError(f"start side {v}={side!r}: a vehicle of {VEHICLES} and a "
+                                f"side of {SIDES}")
     by_key = {ln.key: ln for ln in lanes}
     forced = sorted(ln.key for ln in lanes if not ln.rover_fits)
     fits = sorted(ln.key for ln in lanes if ln.rover_fits)
@@ -528,8 +576,11 @@ def split_work(lanes: Sequence[LaneWork], settings: SplitSettings | None = None
     candidates = 0
     est = _Estimates(by_key, s)
     cuts = range(len(fits) + 1)
-    for k, rover_first, sides in itertools.product(cuts, (True, False),
-                                                   itertools.product(SIDES, SIDES)):
+    firsts = [tuple(given.get(v, sd) for v, sd in zip(VEHICLES, pair, strict=True))
+              for pair in itertools.product(SIDES, SIDES)]
+    edges = (True, False) if known.rover_first is None else (known.rover_first,)
+    for k, rover_first, sides in itertools.product(cuts, edges,
+                                                   sorted(set(firsts), key=firsts.index)):
         rover_keys = fits[:k] if rover_first else fits[len(fits) - k:]
         copter_keys = sorted(set(fits) - set(rover_keys) | set(forced))
         works = {"rover": est.order("rover", rover_keys, sides[0]) if rover_keys
@@ -555,12 +606,15 @@ def split_work(lanes: Sequence[LaneWork], settings: SplitSettings | None = None
 
 
 def plan_cooperative(m: VineyardMap, settings: SplitSettings | None = None,
-                     geometry: RoverGeometry | None = None) -> CooperativePlan:
-    """`split_work` on a map read with `mapdata.load_map`."""
+                     geometry: RoverGeometry | None = None,
+                     starts: dict[str, FloatArray] | None = None) -> CooperativePlan:
+    """`split_work` on a map read with `mapdata.load_map`; `starts`: where a vehicle stands
+    (the map's local frame), for those whose start is known."""
     headlands = read_headlands(m)
-    return split_work(lane_works(m, headlands, geometry), settings)
+    lanes = lane_works(m, headlands, geometry)
+    return split_work(lanes, settings, starts_from(headlands, lanes, starts or {}))
 
 
 __all__ = ["CooperativePlan", "CopterTiming", "Headland", "LaneWork", "RoverTiming",
-           "Segment", "SplitSettings", "VehicleWork", "lane_works", "plan_cooperative",
-           "read_headlands", "schedule", "split_work"]
+           "Segment", "SplitSettings", "Starts", "VehicleWork", "lane_works", "plan_cooperative",
+           "read_headlands", "schedule", "split_work", "start_side", "starts_from"]
