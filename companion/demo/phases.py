@@ -251,7 +251,9 @@ class Demo:
         job = await self.sup.start("companion-field", _py(
             "companion", "field", "--map", str(self.layout.map), "--rover", self.url(ROVER),
             "--copter", self.url(COPTER), "--out", str(self.layout.field),
-            "--seed", str(self.settings.seed)))
+            "--seed", str(self.settings.seed), "--rover-start", ROVER.lat_lon(),
+            "--copter-start", COPTER.lat_lon(), "--rover-tlog", str(self.layout.tlog(ROVER.name)),
+            "--copter-tlog", str(self.layout.tlog(COPTER.name))))
         status = await self._watch(job, bar, d.field_s, self.layout.tlog(ROVER.name))
         if status != 0:
             raise PhaseError(f"companion field failed: {job.describe_exit()}")

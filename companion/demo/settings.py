@@ -42,6 +42,11 @@ class VehicleSpec:
     sysid: int
     home: str | None  # sitl --home (None: the SITL's own default, the survey's home)
 
+    def lat_lon(self) -> str:
+        """LAT,LON of its home (`companion field --rover-start`, `--copter-start`)."""
+        assert self.home is not None, f"the {self.name} has no fixed home"
+        return ",".join(self.home.split(",")[:2])
+
     def sitl_args(self) -> list[str]:
         args = ["--vehicle", self.vehicle, "--autopilot", self.autopilot,
                 "--sysid", str(self.sysid), "--terrain", "parcel-f"]
