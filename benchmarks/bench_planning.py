@@ -20,8 +20,10 @@ DubinsStateSpace with the map's bounds, a state validity checker calling the sam
 test, the default discrete motion validator at 0.2 m, the path-length objective; it is polled
 with solve(0.05) (its bindings refuse Python callbacks for intermediate solutions). Measured:
 time to the first solution, and the best length after fixed budgets, over seeds; ratios ours /
-OMPL and bins / no bins. DWA: one step's wall and CPU time, median and p99 (400 rollouts x 20
-steps). Wall-clock numbers on a shared machine are noisy; CPU times are given too.
+OMPL and bins / no bins. DWA: one step's wall and CPU time, median and p99 (405 rollouts x 20
+steps), now and as it was before (the whole-window step, `benchmarks.dwa_reference`), on the
+same states, and whether they chose the same command. Wall-clock numbers on a shared machine
+are noisy; CPU times are given too.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import json
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -217,31 +220,48 @@ def route_decomposed(m: VineyardMap) -> dict[str, Any]:
 
 
 def dwa_step(m: VineyardMap, steps: int) -> dict[str, Any]:
+    """One DWA step, now ("after") and the whole-window step of before
+    (`benchmarks.dwa_reference`, "before"), alternately on the same seeded states along a
+    headland turn; CPU and wall time per step, median and p99, and how often they agree."""
+    from benchmarks.dwa_reference import ReferenceStep
+    from companion.planning.dwa import GuidePath
+
     lanes = {p.lane: p for p in lane_passes(m, G)}
     a, b = lanes[4], lanes[6]
     res, _ = plan_connection(m, G, RouteSettings(), a.exit_pose("end"), b.entry_pose("end"),
                              np.random.default_rng(1), "turn")
-    from companion.planning.dwa import GuidePath
-
     poses, _ = res.sample(0.05)
     path = GuidePath.from_poses(poses, 1)
     dwa = Dwa(m.field, G)
-    wall, cpu = [], []
+    steppers: dict[str, Callable[..., Any]] = {"after": dwa.step, "before": ReferenceStep(dwa)}
+    times: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in steppers}
     rng = np.random.default_rng(0)
-    n_rollouts = dwa.s.n_speed * dwa.s.n_front * dwa.s.n_rear
+    agree = 0
     for _ in range(steps):
         i = int(rng.integers(len(poses) - 1))
         st = DwaState(poses[i, 0], poses[i, 1], poses[i, 2], 0.7, 0.1, -0.1)
-        t0, c0 = time.perf_counter(), time.process_time()
-        dwa.step(st, path, float(path.s[i]), False)
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    w, c = np.array(wall) * 1e6, np.array(cpu) * 1e6
-    return {"rollouts": n_rollouts, "horizon_steps": dwa.s.horizon_steps,
-            "wall_us_median": round(float(np.median(w)), 1),
-            "wall_us_p99": round(float(np.percentile(w, 99)), 1),
-            "cpu_us_median": round(float(np.median(c)), 1),
-            "cpu_us_p99": round(float(np.percentile(c, 99)), 1), "steps": steps}
+        chosen = []
+        for name, step in steppers.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            chosen.append(step(st, path, float(path.s[i]), False))
+            times[name][0].append(time.perf_counter() - t0)
+            times[name][1].append(time.process_time() - c0)
+        agree += chosen[0] == chosen[1]
+
+    def stats(wall: list[float], cpu: list[float]) -> dict[str, float]:
+        w, c = np.array(wall) * 1e6, np.array(cpu) * 1e6
+        return {"wall_us_median": round(float(np.median(w)), 1),
+                "wall_us_p99": round(float(np.percentile(w, 99)), 1),
+                "cpu_us_median": round(float(np.median(c)), 1),
+                "cpu_us_p99": round(float(np.percentile(c, 99)), 1)}
+
+    out: dict[str, Any] = {"rollouts": dwa.s.n_speed * dwa.s.n_front * dwa.s.n_rear,
+                           "horizon_steps": dwa.s.horizon_steps, "steps": steps,
+                           "same_command": agree}
+    out.update({name: stats(*t) for name, t in times.items()})
+    out["after_over_before_cpu_median"] = round(out["after"]["cpu_us_median"]
+                                                / out["before"]["cpu_us_median"], 3)
+    return out
 
 
 def whole_route(map_folder: Path) -> dict[str, Any]:
@@ -275,8 +295,16 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--map", default=None, help="an existing Parcel F map folder")
+    parser.add_argument("--dwa-only", action="store_true", help="only the DWA step (needs --map)")
     args = parser.parse_args()
-    print(json.dumps(run(args.quick, args.map), indent=2, default=str))
+    if args.dwa_only:
+        if args.map is None:
+            parser.error("--dwa-only needs --map")
+        result: dict[str, Any] = {"dwa_step": dwa_step(load_map(Path(args.map)),
+                                                       300 if args.quick else 2000)}
+    else:
+        result = run(args.quick, args.map)
+    print(json.dumps(result, indent=2, default=str))
     return 0
 
 

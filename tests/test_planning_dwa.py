@@ -84,3 +84,99 @@ def test_nothing_admissible_is_reported() -> None:
     b[:, round(5.9 / RES):] = True  # a wall just ahead of the nose
     dwa = Dwa(ClearanceField(b, RES), G)
     assert dwa.step(DwaState(5.0, -10.0, 0.0, 0.8), _straight(), 0.0, True) is None
+
+
+# ------------------------------------------------------------------ the faster step, same choice
+
+
+def _situations(field: ClearanceField, paths: list[GuidePath], n: int, seed: int
+                ) -> list[tuple[DwaState, GuidePath, float, bool, float | None]]:
+    """Seeded states near the paths (off them by up to ~1 m, heading and steering anywhere in
+    their limits, moving or not), both end modes, some with an unchecked tail."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        path = paths[int(rng.integers(len(paths)))]
+        i = int(rng.integers(len(path.s)))
+        p = path.poses[i]
+        u_max = 0.8 if path.direction > 0 else 0.5
+        st = DwaState(float(p[0] + rng.normal(0.0, 0.4)), float(p[1] + rng.normal(0.0, 0.4)),
+                      float(p[2] + rng.normal(0.0, 0.4)),
+                      float(path.direction * rng.uniform(-0.1, u_max)),
+                      float(rng.uniform(-G.max_steer_rad, G.max_steer_rad)),
+                      float(rng.uniform(-G.max_steer_rad, G.max_steer_rad)))
+        unchecked = float(path.s[-1] - rng.uniform(0.0, 2.0)) if rng.random() < 0.2 else None
+        out.append((st, path, float(path.s[i]), bool(rng.random() < 0.5), unchecked))
+    return out
+
+
+def _paths() -> list[GuidePath]:
+    """A straight path, a reversing one, an S-bend and one running off the grid's edge."""
+    th = np.linspace(0.0, 2.0 * math.pi, 400)
+    x = 8.0 + 12.0 * th / (2.0 * math.pi)
+    y = -10.0 + 2.0 * np.sin(th)
+    head = np.arctan2(np.gradient(y), np.gradient(x))
+    edge = np.arange(24.0, 34.0, 0.05)  # the grid ends at x = 30 m
+    back = _straight().poses[::-1].copy()
+    return [_straight(), GuidePath.from_poses(back, -1),
+            GuidePath.from_poses(np.column_stack([x, y, head]), 1),
+            GuidePath.from_poses(np.column_stack([edge, np.full(len(edge), -2.0),
+                                                  np.zeros(len(edge))]), 1)]
+
+
+@pytest.mark.parametrize("obstacle", [False, True])
+def test_the_step_chooses_what_the_whole_window_step_chose(obstacle: bool) -> None:
+    """The step evaluates only the commands still in the running, on padded lookups, with one
+    search for both path coordinates: on 1500 seeded situations (by the grid's edge and off it
+    too, forwards and in reverse, stopping or not) it chooses exactly the command the
+    whole-window step of before chose, or None where that did."""
+    from benchmarks.dwa_reference import ReferenceStep
+
+    field = _field(obstacle)
+    dwa = Dwa(field, G)
+    reference = ReferenceStep(dwa)
+    nothing = 0
+    for st, path, s_proj, stop, unchecked in _situations(field, _paths(), 1500, 7):
+        ours = dwa.step(st, path, s_proj, stop, unchecked)
+        theirs = reference(st, path, s_proj, stop, unchecked)
+        assert ours == theirs, (st, s_proj, stop, unchecked)
+        nothing += ours is None
+    assert nothing < 750  # most situations have an admissible command
+
+
+def test_the_whole_drive_round_an_obstacle_is_unchanged(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`follow` round an obstacle the path does not know (the navigation-function mode too):
+    the same trajectory, sample for sample, as with the whole-window step."""
+    from benchmarks.dwa_reference import ReferenceStep
+
+    field = _field(True)
+    ours, _ = Dwa(field, G).follow(_straight(), DwaState(5.0, -10.0, 0.0), True)
+    old = Dwa(field, G)
+    monkeypatch.setattr(old, "step", ReferenceStep(old))
+    theirs, _ = old.follow(_straight(), DwaState(5.0, -10.0, 0.0), True)
+    assert ours.steps == theirs.steps and ours.reached and theirs.reached
+    for name in ("x", "y", "theta", "u", "delta_front", "delta_rear"):
+        assert np.array_equal(getattr(ours, name), getattr(theirs, name)), name
+
+
+def test_on_a_mapped_lane_layout_the_choice_is_unchanged() -> None:
+    """The same on a map `companion map build` made (1.8 m spacing at 0.05 m cells): states
+    along the lanes' lines and in the headlands."""
+    from planning_maps import map_dir
+
+    from benchmarks.dwa_reference import ReferenceStep
+    from companion.planning.lanes import lane_passes
+    from companion.planning.mapdata import load_map
+
+    m = load_map(map_dir("spacing_1_8"))
+    paths = []
+    for lane in lane_passes(m, G)[:3]:
+        line = lane.line
+        d = np.diff(line, axis=0)
+        head = np.append(np.arctan2(d[:, 1], d[:, 0]), math.atan2(d[-1, 1], d[-1, 0]))
+        paths.append(GuidePath.from_poses(np.column_stack([line, head]), 1))
+    dwa = Dwa(m.field, G)
+    reference = ReferenceStep(dwa)
+    for st, path, s_proj, stop, unchecked in _situations(m.field, paths, 600, 11):
+        assert dwa.step(st, path, s_proj, stop, unchecked) == reference(
+            st, path, s_proj, stop, unchecked), (st, s_proj, stop, unchecked)

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,7 +52,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from companion.planning.clearance import ClearanceField
 from companion.planning.curves import wrap
-from companion.planning.vehicle import RoverGeometry, steer_kinematics, wheel_speed_ratio
+from companion.planning.vehicle import RoverGeometry, steer_kinematics
 
 FloatArray = NDArray[np.float64]
 
@@ -135,6 +136,53 @@ class GuidePath:
     @property
     def length_m(self) -> float:
         return float(self.s[-1])
+
+    @cached_property
+    def _tables(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+                               FloatArray, FloatArray]:
+        """For `interp_at`: s, x, y, theta and their slopes per interval, each slope array
+        one longer (a last 0: at or beyond the end, the end's value)."""
+        ds = np.diff(self.s)
+        with np.errstate(divide="ignore", invalid="ignore"):  # 0-length intervals: unused
+            slopes = [np.append(np.diff(v) / ds, 0.0)
+                      for v in (self.poses[:, 0], self.poses[:, 1], self.theta_unwrapped)]
+        return (self.s, np.ascontiguousarray(self.poses[:, 0], float),
+                np.ascontiguousarray(self.poses[:, 1], float), self.theta_unwrapped,
+                np.asarray(slopes[0], float), np.asarray(slopes[1], float),
+                np.asarray(slopes[2], float))
+
+    def interp_at(self, s: FloatArray, s_min: float, s_max: float, extend: bool = False
+                  ) -> tuple[FloatArray, FloatArray, NDArray[np.intp], FloatArray]:
+        """x, y at arc lengths s (any shape, all within [s_min, s_max], s_min >= 0) as `xy_at`
+        gives them, and each one's interval index and offset (for `theta_at`): numpy.interp's
+        arithmetic (the slope of the interval [s_j, s_j+1) that holds s, times s - s_j, plus
+        the value at s_j; at or past the end, the end's value), with one search for both
+        coordinates, among the samples between s_min and s_max only."""
+        sp, xp, yp, _, kx, ky, _ = self._tables
+        i0 = max(int(np.searchsorted(sp, s_min, side="right")) - 1, 0)
+        i1 = int(np.searchsorted(sp, s_max, side="right"))
+        j = np.searchsorted(sp[i0:i1], s, side="right")
+        j += i0 - 1
+        ds = s - sp[j]
+        x = kx[j]
+        x *= ds
+        x += xp[j]
+        y = ky[j]
+        y *= ds
+        y += yp[j]
+        if extend:
+            over = np.maximum(s - sp[-1], 0.0)
+            x += over * self.end_cos
+            y += over * self.end_sin
+        return x, y, j, ds
+
+    def theta_at(self, j: NDArray[np.intp], ds: FloatArray) -> FloatArray:
+        """theta (unwrapped, clipped at the end) from `interp_at`'s interval and offset."""
+        _, _, _, tp, _, _, kt = self._tables
+        out = kt[j]
+        out *= ds
+        out += tp[j]
+        return np.asarray(out)
 
     def xy_at(self, s: FloatArray, extend: bool = False) -> tuple[FloatArray, FloatArray]:
         """x, y at arc lengths s (as `at`, without theta)."""
@@ -235,6 +283,32 @@ def _dense_middle(n: int) -> FloatArray:
     return np.asarray(np.sign(f) * f * f, float)
 
 
+def _all_rows(a: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """a.all(axis=0), row by row: short reductions over the outer axis cost numpy a buffered
+    iterator; elementwise ops on whole rows do not."""
+    out = a[0] & a[1] if len(a) > 1 else a[0].copy()
+    for row in a[2:]:
+        out &= row
+    return out
+
+
+def _min_rows(a: FloatArray) -> FloatArray:
+    """a.min(axis=0), row by row (as `_all_rows`)."""
+    out = np.minimum(a[0], a[1]) if len(a) > 1 else a[0].copy()
+    for row in a[2:]:
+        np.minimum(out, row, out=out)
+    return out
+
+
+def _sum_rows(a: FloatArray) -> FloatArray:
+    """a.sum(axis=0), row by row in row order: numpy's own order for a sum over an axis
+    shorter than 8 (pairwise summation starts at 8), so the same floating-point result."""
+    out = a[0] + a[1] if len(a) > 1 else a[0].copy()
+    for row in a[2:]:
+        out += row
+    return out
+
+
 class Dwa:
     def __init__(self, field_: ClearanceField, geometry: RoverGeometry,
                  settings: DwaSettings | None = None) -> None:
@@ -246,120 +320,200 @@ class Dwa:
         self._check = np.arange(s.check_every - 1, s.horizon_steps, s.check_every)
         if self._check[-1] != s.horizon_steps - 1:
             self._check = np.append(self._check, s.horizon_steps - 1)
-        self._tk_check = self._tk[self._check][None, :]
+        # (K, 1): the rollouts are laid out step-major (`step`)
+        self._tk_check = self._tk[self._check][:, None]
         self._tk_check32 = self._tk_check.astype(np.float32)
-        # per-disc "free" lookup: clearance of the cell >= disc radius + margin + slack
+        self._t_end = float(self._tk_check[-1, 0])
+        # The lookups, once per map: the distance field (`clearance.ClearanceField`) and, per
+        # disc, "free" = clearance of the cell >= disc radius + margin + slack (and without
+        # the margin: the fallback when the vehicle is already inside it). Padded by `_pad`
+        # cells of the edge's own values, which is what clamping a cell to the grid reads:
+        # while every disc of every rollout lies within the pad, no clamping is needed.
+        res = field_.resolution_m
+        self._pad = math.ceil(3.0 / res) + 2
+        padded = np.pad(field_.field, self._pad, mode="edge")
+        self._wp = padded.shape[1]
         need = geometry.disc_radius_m + s.margin_m + field_.slack_m
-        self._free_flat = np.append(field_.field.reshape(-1) >= need, False)
-        # without the margin: the fallback when the vehicle is already inside it
-        self._free_flat0 = np.append(field_.field.reshape(-1) >= need - s.margin_m, False)
+        self._field_flat = padded.reshape(-1)
+        self._free_flat = self._field_flat >= need
+        self._free_flat0 = self._field_flat >= need - s.margin_m
         self._offsets = geometry.disc_offsets_m()
+        self._reach = float(np.abs(self._offsets).max())
         self._centre_disc = int(np.argmin(np.abs(self._offsets)))
-        self._field_flat = field_.field.reshape(-1)
-        iu, i_f, ir = np.meshgrid(np.arange(s.n_speed), np.arange(s.n_front),
-                                  np.arange(s.n_rear), indexing="ij")
-        self._iu, self._if, self._ir = iu.reshape(-1), i_f.reshape(-1), ir.reshape(-1)
+        # the grid's (col, row) extents within which no clamping is needed: the pad less a
+        # cell of slack, in metres
+        self._x_ok = ((-self._pad + 1) * res, (field_.width + self._pad - 1) * res)
+        self._y_ok = (-(field_.height + self._pad - 1) * res, (self._pad - 1) * res)
+        self._P = s.n_front * s.n_rear  # steering pairs per speed
         self._fu = np.linspace(0.0, 1.0, s.n_speed)
+        self._a, self._b = geometry.front_axle_m, geometry.rear_axle_m
+        self._L = self._a + self._b
+        pos = np.asarray(geometry.wheel_positions_m())
+        self._wheel_x, self._wheel_y = pos[:, 0].copy(), pos[:, 1].copy()
         # steering samples: denser near the present angle, so that fine corrections exist
         self._ff = _dense_middle(s.n_front)
         self._fr = _dense_middle(s.n_rear)
-
-    def _free_cells(self, x: FloatArray, y: FloatArray, table: NDArray[np.bool_] | None = None
-                    ) -> NDArray[np.bool_]:
-        f = self.field
-        inv = 1.0 / f.resolution_m
-        col = (x * inv).astype(np.intp)
-        row = (-y * inv).astype(np.intp)
-        inside = (x >= 0) & (col < f.width) & (y <= 0) & (row < f.height)
-        idx = np.where(inside, row * f.width + col, f.height * f.width)
-        return np.asarray((self._free_flat if table is None else table)[idx])
 
     def step(self, st: DwaState, path: GuidePath, s_proj: float, stop_at_end: bool,
              unchecked_from_m: float | None = None, nav: NavigationFunction | None = None,
              blocked: FloatArray | None = None) -> tuple[float, float, float] | None:
         """One DWA step: the chosen (u, delta_F, delta_R), or None when nothing is admissible.
         `nav` and `blocked` (per path sample, 1 where the path is blocked): the avoidance mode
-        (module docstring)."""
+        (module docstring).
+
+        The window's n_speed x n_front x n_rear commands are numbered u-major (command
+        k = i_u P + i_f n_rear + i_r, P = n_front n_rear). What depends on the steering pair
+        alone (kinematics, wheel-speed ratio, smoothness, crab) is computed for the P pairs;
+        the rollouts, collision checks and costs only for the commands still in the running
+        (early rejection): those within the wheel limit, then of those the collision-free
+        ones. Each surviving command's numbers are the same floating-point operations as when
+        the whole window was evaluated at once, so the choice is the same too
+        (tests/test_planning_dwa.py keeps the whole-window step as the oracle)."""
         s, g = self.s, self.g
         T = s.period_s
         dmax, rate = g.max_steer_rad, g.max_steer_rate_rad_s * T
         direction = path.direction
         vmax = s.speed_m_s if direction > 0 else s.reverse_speed_m_s
-        remaining = max(path.length_m - s_proj, 0.0)
+        length = path.length_m
         v_ref = vmax
         if stop_at_end:
-            v_ref = min(vmax, math.sqrt(2.0 * s.accel_m_s2 * remaining))
+            v_ref = min(vmax, math.sqrt(2.0 * s.accel_m_s2 * max(length - s_proj, 0.0)))
         lo, hi = (0.0, vmax) if direction > 0 else (-vmax, 0.0)
         u0, u1 = max(st.u - s.accel_m_s2 * T, lo), min(st.u + s.accel_m_s2 * T, hi)
         if u1 < u0:  # moving against the piece's direction: brake
             u0 = u1 = st.u - math.copysign(min(abs(st.u), s.accel_m_s2 * T), st.u)
-        U = (u0 + (u1 - u0) * self._fu)[self._iu]
-        DF = np.clip(st.delta_front + rate * self._ff, -dmax, dmax)[self._if]
-        DR = np.clip(st.delta_rear + rate * self._fr, -dmax, dmax)[self._ir]
-        tf, tr = np.tan(DF), np.tan(DR)
-        w1, _kappa1, beta = steer_kinematics(tf, tr, g)
-        ok = np.abs(U) * wheel_speed_ratio(tf, tr, g) <= g.max_speed_m_s + 1e-9
-        r1 = (tf - tr) / g.wheelbase_m
-        # exact constant-twist rollouts at the checked steps, (n, K)
-        r = U * r1
-        r = (r + np.where(r < 0, -1e-6, 1e-6))[:, None]  # never 0: the closed form divides
-        # the rollouts in float32 (4x faster trigonometry), relative to the vehicle
+        # the window's axes: speeds, front and rear axle angles (clipped to +-dmax)
+        U5 = u0 + (u1 - u0) * self._fu
+        df9 = np.minimum(np.maximum(st.delta_front + rate * self._ff, -dmax), dmax)
+        dr9 = np.minimum(np.maximum(st.delta_rear + rate * self._fr, -dmax), dmax)
+        # per steering pair: `vehicle.steer_kinematics` (w, beta per unit u) and
+        # `vehicle.wheel_speed_ratio`, inlined on the P pairs
+        tf = np.tan(df9)[:, None]
+        tr = np.tan(dr9)[None, :]
+        w1 = ((self._b * tf + self._a * tr) / self._L).reshape(-1)
+        r1 = ((tf - tr) / g.wheelbase_m).reshape(-1)
+        r1c = r1[:, None]
+        vx = 1.0 - r1c * self._wheel_y
+        vy = w1[:, None] + r1c * self._wheel_x
+        vx *= vx
+        vy *= vy
+        vx += vy
+        ratio = np.maximum.reduce(np.sqrt(vx, out=vx), axis=1)
+        # early rejection 1: the wheel limit
+        aU5 = np.abs(U5)
+        cand = np.flatnonzero(np.multiply.outer(aU5, ratio).reshape(-1)
+                              <= g.max_speed_m_s + 1e-9)
+        if len(cand) == 0:
+            return None
+        iu, ip = np.divmod(cand, self._P)
+        U = U5[iu]
+        beta = np.arctan(w1)
+        # exact constant-twist rollouts at the checked steps, laid out (K, n): step-major, so
+        # that every broadcast runs along the n commands; float32 (4x faster trigonometry),
+        # relative to the vehicle
+        r = U * r1[ip]
+        r += np.where(r < 0, -1e-6, 1e-6)  # never 0: the closed form divides
         r32 = r.astype(np.float32)
-        u = U[:, None].astype(np.float32)
-        w = (U * w1)[:, None].astype(np.float32)
-        t = self._tk_check32
-        h = np.float32(st.theta) + r32 * t
+        u = U.astype(np.float32)
+        w = (U * w1[ip]).astype(np.float32)
+        h = r32 * self._tk_check32
+        h += np.float32(st.theta)
         c0, s0 = np.float32(math.cos(st.theta)), np.float32(math.sin(st.theta))
         ch, sh = np.cos(h), np.sin(h)
-        x = st.x + ((u * (sh - s0) + w * (ch - c0)) / r32).astype(np.float64)
-        y = st.y + ((u * (c0 - ch) + w * (sh - s0)) / r32).astype(np.float64)
-        # admissible: every checked pose's discs free (beyond a non-stopping end: not checked)
-        V = np.abs(U) / np.cos(beta)
-        prog = s_proj + V[:, None] * self._tk_check  # along-path progress at each checked step
-        ok_kin = ok
-        # the discs' cells, all at once; off the grid clamps to its edge, whose cells are never
-        # free (the distance transform counts beyond the edge as blocked)
-        f = self.field
-        inv = 1.0 / f.resolution_m
+        dc, ds = ch - c0, sh - s0
+        x = np.divide(u * ds + w * dc, r32).astype(np.float64)
+        x += st.x
+        y = np.divide(w * ds - u * dc, r32).astype(np.float64)
+        y += st.y
+        V = aU5[iu] / np.cos(beta)[ip]
+        prog = V * self._tk_check  # along-path progress at each checked step
+        prog += s_proj
+        # the discs' cells (D, K, n), all at once, in the padded lookups; off the grid a cell
+        # is clamped to its edge, whose cells are never free (the distance transform counts
+        # beyond the edge as blocked): the pad reads the same, so clamping is needed only for
+        # rollouts that may leave it (every position is within V t_end of the vehicle)
+        inv = 1.0 / self.field.resolution_m
         offs = self._offsets[:, None, None]
-        col = ((x[None] + offs * ch[None]) * inv).astype(np.intp)
-        row = ((-(y[None] + offs * sh[None])) * inv).astype(np.intp)
-        np.clip(col, 0, f.width - 1, out=col)
-        np.clip(row, 0, f.height - 1, out=row)
-        cells = row * f.width + col
+        col = offs * ch.astype(np.float64)
+        col += x
+        col *= inv
+        row = offs * sh.astype(np.float64)
+        row += y
+        row *= -inv
+        reach = float(V.max()) * self._t_end + self._reach
+        if not (self._x_ok[0] < st.x - reach and st.x + reach < self._x_ok[1]
+                and self._y_ok[0] < st.y - reach and st.y + reach < self._y_ok[1]):
+            f = self.field
+            np.minimum(np.maximum(col, 0.0, out=col), f.width - 1.0, out=col)
+            np.minimum(np.maximum(row, 0.0, out=row), f.height - 1.0, out=row)
+        np.trunc(col, out=col)
+        np.trunc(row, out=row)
+        row += self._pad
+        row *= self._wp
+        row += col
+        row += self._pad
+        cells = row.astype(np.intp)
+        # admissible: every checked pose's discs free (beyond a non-stopping end: not checked)
+        beyond = None
+        if not stop_at_end:
+            limit = length if unchecked_from_m is None else unchecked_from_m
+            beyond = prog > limit + 0.2
         for table in (self._free_flat, self._free_flat0):
-            free = table[cells].all(axis=0)
-            if not stop_at_end:
-                limit = path.length_m if unchecked_from_m is None else unchecked_from_m
-                free |= prog > limit + 0.2
-            ok = ok_kin & free.all(axis=1)
-            if ok.any():
+            free = _all_rows(table[cells])  # every disc
+            if beyond is not None:
+                free |= beyond
+            keep = np.flatnonzero(_all_rows(free))  # every checked step
+            if len(keep):
                 break
         else:
             return None
-        # costs
-        px, py = path.xy_at(prog, extend=not stop_at_end)
-        pth_end = np.interp(prog[:, -1], path.s, path.theta_unwrapped)
+        # early rejection 2: costs of the admissible commands only
+        centre = cells[self._centre_disc]
+        if len(keep) < len(cand):
+            x, y, prog, centre = x[:, keep], y[:, keep], prog[:, keep], centre[:, keep]
+            ip, U, V, h_end = ip[keep], U[keep], V[keep], h[-1][keep]
+        else:
+            h_end = h[-1]
+        # the objective: Eq. 23 of the paper, J = alpha d_O + beta d_goal, the dynamic
+        # window's clearance and goal terms (Fox, Burgard & Thrun 1997, "The dynamic window
+        # approach to collision avoidance", IEEE RAM 4(1), Eq. 11, whose velocity term is
+        # w_speed here), with the tracking and smoothness terms of the module docstring
+        # progress runs from s_proj (V >= 0) to at most s_proj + max(V) t_end
+        px, py, j, dsj = path.interp_at(prog, s_proj, s_proj + float(V.max()) * self._t_end
+                                        + 1e-9, extend=not stop_at_end)
+        pth_end = path.theta_at(j[-1], dsj[-1])
         # squared tracking error, capped: a detour round an obstacle must stay affordable
-        err = np.minimum((x - px) ** 2 + (y - py) ** 2, s.track_cap_m ** 2)
+        px -= x
+        py -= y
+        px *= px
+        py *= py
+        px += py
+        err = np.minimum(px, s.track_cap_m ** 2, out=px)
         w_head, beta_goal = s.w_heading, s.beta
         if nav is not None and blocked is not None:
             err = err * (np.interp(prog, path.s, blocked) < 0.5)
-            d_goal = nav(x[:, -1], y[:, -1])
+            d_goal = nav(x[-1], y[-1])
             w_head, beta_goal = 0.0, s.nav_beta
         else:
-            gx, gy, _ = path.at(np.array([s_proj + s.lookahead_m]), extend=not stop_at_end)
-            d_goal = np.hypot(x[:, -1] - gx[0], y[:, -1] - gy[0])
-        e_track = err.mean(axis=1)
-        e_head = np.abs(wrap(h[:, -1] - pth_end))
-        clear = self._field_flat[cells[self._centre_disc]].min(axis=1) - g.disc_radius_m
-        smooth = ((DF - st.delta_front) ** 2 + (DR - st.delta_rear) ** 2) / (rate * rate)
-        J = (beta_goal * d_goal - s.alpha * np.minimum(clear, s.clearance_cap_m)
-             + s.w_track * e_track + w_head * e_head + s.w_smooth * smooth
-             + s.w_crab * np.abs(beta) + s.w_speed * ((V - v_ref) / vmax) ** 2)
-        J = np.where(ok, J, np.inf)
+            gx, gy = path.xy_at(np.array([s_proj + s.lookahead_m]), extend=not stop_at_end)
+            d_goal = np.hypot(x[-1] - gx[0], y[-1] - gy[0])
+        # the mean over the checked steps (summed in step order, as numpy's mean does)
+        e_track = _sum_rows(err) / err.shape[0]
+        e_head = np.abs(wrap(h_end - pth_end))
+        clear = _min_rows(self._field_flat[centre]) - g.disc_radius_m
+        pair = ((((df9 - st.delta_front) ** 2)[:, None] + ((dr9 - st.delta_rear) ** 2)[None, :])
+                .reshape(-1) / (rate * rate)) * s.w_smooth
+        crab = s.w_crab * np.abs(beta)
+        J = beta_goal * d_goal
+        J -= s.alpha * np.minimum(clear, s.clearance_cap_m)
+        J += s.w_track * e_track
+        J += w_head * e_head
+        J += pair[ip]
+        J += crab[ip]
+        J += s.w_speed * ((V - v_ref) / vmax) ** 2
         b = int(np.argmin(J))
-        return float(U[b]), float(DF[b]), float(DR[b])
+        k = int(ip[b])
+        return float(U[b]), float(df9[k // s.n_rear]), float(dr9[k % s.n_rear])
 
     def follow(self, path: GuidePath, start: DwaState, stop_at_end: bool, t0: float = 0.0,
                settle_from_m: float | None = None) -> tuple[Trajectory, DwaState]:
