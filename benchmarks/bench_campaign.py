@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import resource
 import subprocess
 import sys
@@ -34,9 +33,9 @@ from mission_io.atomic import write_text_atomic
 from mission_io.geo import LocalFrame
 from mission_io.mission import Mission, MissionItem
 from mission_io.waypoints import write_waypoints
+from sitl.process import run_with_peer
 
 HOME = (44.61535, 7.9253, 270.0)  # the SITL's default home
-LISTENING = re.compile(rb"listening on [a-z]+:[^\s:]+:(\d+)")
 
 
 def _cpu_s() -> float:
@@ -66,35 +65,17 @@ def write_mission(path: Path) -> Path:
 def by_hand(mission: Path, out: Path, seed: int) -> float:
     """One closed loop as a user runs it; its wall time."""
     start = time.perf_counter()
-    companion = subprocess.Popen(
+    run = run_with_peer(
         [sys.executable, "-m", "companion", "run", "--vehicle", "copter", "--connect",
          "udpin:127.0.0.1:0", "--mission", str(mission), "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=out.parent)
-    sitl = None
-    try:
-        assert companion.stdout is not None
-        port = None
-        while port is None and (line := companion.stdout.readline()):
-            match = LISTENING.search(line)
-            port = int(match[1]) if match else None
-        if port is None:
-            raise RuntimeError("companion run printed no listening line")
-        sitl = subprocess.Popen(
-            [sys.executable, "-m", "sitl", "--vehicle", "copter", "--autopilot", "ardupilot",
-             "--connect", f"udpout:127.0.0.1:{port}", "--lockstep", "--seed", str(seed),
-             "--wind", "2,270", "--turbulence", "0.8", "--home", ",".join(map(str, HOME)),
-             "--record", str(out / "sitl.tlog")],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=out.parent)
-        companion.communicate(timeout=600)
-        if companion.returncode != 0:
-            raise RuntimeError(f"companion run exited {companion.returncode}")
-    finally:
-        if companion.poll() is None:
-            companion.kill()
-            companion.wait()
-        if sitl is not None:
-            sitl.terminate()
-            sitl.wait(timeout=60)
+        lambda port: [sys.executable, "-m", "sitl", "--vehicle", "copter", "--autopilot",
+                      "ardupilot", "--connect", f"udpout:127.0.0.1:{port}", "--lockstep",
+                      "--seed", str(seed), "--wind", "2,270", "--turbulence", "0.8", "--home",
+                      ",".join(map(str, HOME)), "--record", str(out / "sitl.tlog")],
+        timeout_s=600.0, listen_timeout_s=120.0, cwd=out.parent,
+        listener_stderr=subprocess.DEVNULL)
+    if run.status != 0:
+        raise RuntimeError(f"companion run exited {run.status}")
     return time.perf_counter() - start
 
 

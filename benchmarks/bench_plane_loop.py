@@ -21,7 +21,6 @@ import contextlib
 import io
 import json
 import os
-import re
 import statistics
 import subprocess
 import sys
@@ -30,10 +29,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sitl.process import start_listening, stop
+
 ROOT = Path(__file__).resolve().parent.parent
 PARCEL_F = ROOT / "tests" / "fixtures" / "parcels" / "parcel_f.geojson"
 _CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
-_LISTENING = re.compile(rb"listening on udpin:[^\s:]+:(\d+)")
 
 
 def _proc_cpu_s(pid: int) -> float:
@@ -41,20 +41,6 @@ def _proc_cpu_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) * _CLOCK_TICK_S
-
-
-def _port(proc: subprocess.Popen[bytes], timeout_s: float) -> int:
-    assert proc.stdout is not None
-    deadline = time.monotonic() + timeout_s
-    line = b""
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        match = _LISTENING.search(line)
-        if match:
-            return int(match.group(1))
-        if not line and proc.poll() is not None:
-            break
-    raise RuntimeError(f"companion run printed no port: {line!r}")
 
 
 def plan(out_dir: Path) -> Path:
@@ -71,14 +57,13 @@ def plan(out_dir: Path) -> Path:
 
 
 def one_run(mission: Path, out: Path, autopilot: str, wait_s: float) -> dict[str, Any]:
-    companion = subprocess.Popen(
+    companion, port = start_listening(
         [sys.executable, "-m", "companion", "run", "--vehicle", "plane", "--connect",
          "udpin:127.0.0.1:0", "--mission", str(mission), "--terrain", "parcel-f",
          "--controller", "trmpc", "--out", str(out), "--timeout", "300"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        120.0, cwd=ROOT, stderr=subprocess.DEVNULL)
     sitl = None
     try:
-        port = _port(companion, 120.0)
         c0, w0 = _proc_cpu_s(companion.pid), time.monotonic()
         time.sleep(wait_s)
         waiting = {"wall_s": time.monotonic() - w0,
@@ -105,9 +90,7 @@ def one_run(mission: Path, out: Path, autopilot: str, wait_s: float) -> dict[str
         if companion.poll() is None:
             companion.kill()
             companion.wait()
-        if sitl is not None:
-            sitl.terminate()
-            sitl.wait(timeout=60)
+        stop(sitl, 60.0)
     metrics = json.loads((out / "metrics.json").read_text())
     vehicle_s = float(metrics["durations"]["vehicle_s"])
     return {

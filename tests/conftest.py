@@ -12,11 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import os
-import re
-import selectors
 import subprocess
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -24,12 +20,12 @@ from typing import Any
 import pytest
 
 from mission_io.link import Link
+from sitl import process
 
 FIXTURES = Path(__file__).parent / "fixtures"
 MISSIONS = FIXTURES / "missions"
 
-# What `mission-io serve` and `sitl` print once their endpoint is open (host may be [IPv6]).
-LISTENING = re.compile(r"listening on [a-z]+:(?:\[[^\]]*\]|[^\s:]+):(?P<port>\d+)")
+LISTENING = process.LISTENING  # what a listener prints once its endpoint is open
 
 
 def bound_port(link: Link) -> int:
@@ -41,55 +37,22 @@ def bound_port(link: Link) -> int:
 
 
 def port_in_line(line: str) -> int:
-    """The port a `listening on <kind>:<host>:<port>` line names; AssertionError if the line
-    has none or says port 0 (the CLI must print the port it bound)."""
-    match = LISTENING.search(line)
-    if match is None:
-        raise AssertionError(f"no 'listening on KIND:HOST:PORT' in {line!r}")
-    port = int(match["port"])
-    if port == 0:
-        raise AssertionError(f"the process printed port 0, not its bound port: {line!r}")
-    return port
+    """The port a `listening on <kind>:<host>:<port>` line names (`sitl.process`); an
+    AssertionError if the line has none or says port 0."""
+    try:
+        return process.port_in_line(line)
+    except process.ListeningError as exc:
+        raise AssertionError(str(exc)) from None
 
 
 def listening_port(proc: subprocess.Popen[Any], timeout_s: float = 20.0) -> int:
-    """The port in the `listening on <kind>:<host>:<port>` line `proc` prints on stdout.
-
-    `proc` must have been started with ``stdout=subprocess.PIPE`` and its stdout not read yet.
-    Reads up to the end of that line and no further (what follows stays in the pipe), for at
-    most `timeout_s`. Raises AssertionError, with the output seen, if the process closes
-    stdout first, the deadline passes, or the line says port 0 (the CLI must print the port
-    it bound). From async code: ``await asyncio.to_thread(listening_port, proc)``.
-    """
-    if proc.stdout is None:
-        raise AssertionError("start the process with stdout=subprocess.PIPE")
-    fd = proc.stdout.fileno()
-    deadline = time.monotonic() + timeout_s
-    seen = bytearray()
-    line_start = 0
-    with selectors.DefaultSelector() as selector:
-        selector.register(fd, selectors.EVENT_READ)
-        while True:
-            remaining_s = deadline - time.monotonic()
-            if remaining_s <= 0 or not selector.select(remaining_s):
-                raise AssertionError(
-                    f"no 'listening on' line within {timeout_s} s; stdout so far: {bytes(seen)!r}")
-            # one byte at a time: nothing after the line is taken from the pipe
-            byte = os.read(fd, 1)
-            if not byte:
-                try:
-                    status: int | None = proc.wait(timeout=1.0)
-                except subprocess.TimeoutExpired:
-                    status = None  # closed its stdout but still runs
-                raise AssertionError(f"stdout closed (exit status {status}) before a "
-                                     f"'listening on' line; stdout: {bytes(seen)!r}")
-            seen += byte
-            if byte != b"\n":
-                continue
-            line = seen[line_start:].decode(errors="replace")
-            line_start = len(seen)
-            if LISTENING.search(line) is not None:
-                return port_in_line(line)
+    """`sitl.process.listening_port` (the port in the `listening on` line `proc` prints, read
+    up to the end of that line and no further), failing as a test does: AssertionError with
+    the output seen. From async code: ``await asyncio.to_thread(listening_port, proc)``."""
+    try:
+        return process.listening_port(proc, timeout_s)
+    except process.ListeningError as exc:
+        raise AssertionError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------- hidden exceptions

@@ -21,8 +21,8 @@ from companion.jobs.copter import state_vector
 from companion.jobs.copter_plan import CopterPlan, home_beside_first_lane, plan_copter_flight
 from companion.planning.copter import CopterProfile
 from companion.services.offboard import OdometryState
-from conftest import listening_port
 from mission_io.geo import GeoPoint
+from sitl.process import run_with_peer
 
 
 def plan_from_first_lane(folder: Path, max_lanes: int, return_agl_m: float) -> CopterPlan:
@@ -63,34 +63,26 @@ def launch(folder: Path, out: Path, autopilot: str, lanes: int, home: GeoPoint, 
     tlog = out.with_suffix(".sitl.tlog")
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.monotonic()
-    companion = subprocess.Popen(
-        [sys.executable, "-m", "companion", "run", "--vehicle", "copter", "--connect",
-         "udpin:127.0.0.1:0", "--map", str(folder), "--lanes", str(lanes), "--return-agl-m",
-         str(return_agl_m), "--timeout", "60", "--out", str(out)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    sitl = None
-    try:
-        port = listening_port(companion, timeout_s=120.0)
+
+    def sitl(port: int) -> list[str]:
         command = [sys.executable, "-m", "sitl", "--vehicle", "copter", "--autopilot",
                    autopilot, "--connect", f"udpout:127.0.0.1:{port}", "--lockstep",
                    "--seed", str(seed), "--terrain", str(folder / "dem.tif"),
                    "--home", f"{home.lat_deg!r},{home.lon_deg!r}", "--record", str(tlog)]
         if wind_m_s > 0:
             command += ["--wind", f"{wind_m_s:g},200", "--turbulence", "0.3"]
-        sitl = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE)
-        stdout, stderr = companion.communicate(timeout=900)
-    finally:
-        if companion.poll() is None:
-            companion.kill()
-            companion.wait()
-        if sitl is not None:
-            sitl.terminate()
-            sitl.wait(timeout=30)
+        return command
+
+    run = run_with_peer(
+        [sys.executable, "-m", "companion", "run", "--vehicle", "copter", "--connect",
+         "udpin:127.0.0.1:0", "--map", str(folder), "--lanes", str(lanes), "--return-agl-m",
+         str(return_agl_m), "--timeout", "60", "--out", str(out)],
+        sitl, timeout_s=900.0, listen_timeout_s=120.0, cwd=ROOT, peer_stderr=subprocess.PIPE,
+        peer_stop_s=30.0)
     wall = time.monotonic() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return companion.returncode, stdout.decode(), stderr.decode(), wall, cpu
+    return run.status, run.stdout.decode(), run.stderr.decode(), wall, cpu
 
 
 def fly(folder: Path, out: Path, autopilot: str, lanes: int, *, wind_m_s: float = 0.0,

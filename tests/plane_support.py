@@ -22,7 +22,6 @@ from numpy.typing import NDArray
 from pymavlink import mavutil
 from survey_support import PARCEL_F, LocalFrame, camera_segments
 
-from conftest import listening_port
 from mission_io.ardupilot_rc import ArduPlaneRcMapping
 from mission_io.cli import main as mission_io_main
 from mission_io.flying_wing import ELEVON_FULL_SCALE_RAD, FlyingWingCommand
@@ -36,6 +35,7 @@ from sitl.autopilot import Flavour, VehicleKind
 from sitl.autopilot.offboard import rc_inputs
 from sitl.autopilot.params import ParamStore, param_specs
 from sitl.plants.fixed_wing import FixedWing
+from sitl.process import run_with_peer
 
 ROOT = Path(__file__).resolve().parent.parent
 FloatArray = NDArray[np.float64]
@@ -70,28 +70,16 @@ def fly_job(mission: Path, out: Path, autopilot: str, controller: str = "trmpc",
     """`companion run --vehicle plane` listening (port 0, read back), `sitl --lockstep
     --terrain parcel-f --record` sending to it."""
     record = out.with_suffix(".sitl.tlog")
-    companion = subprocess.Popen(
+    run = run_with_peer(
         [sys.executable, "-m", "companion", "run", "--vehicle", "plane", "--connect",
          "udpin:127.0.0.1:0", "--mission", str(mission), "--terrain", "parcel-f",
          "--controller", controller, "--out", str(out), "--timeout", "120"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    sitl = None
-    try:
-        port = listening_port(companion, timeout_s=120.0)
-        sitl = subprocess.Popen(
-            [sys.executable, "-m", "sitl", "--vehicle", "plane", "--autopilot", autopilot,
-             "--connect", f"udpout:127.0.0.1:{port}", "--lockstep", "--terrain", "parcel-f",
-             "--seed", str(seed), "--record", str(record), *sitl_args],
-            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        stdout, stderr = companion.communicate(timeout=timeout_s)
-    finally:
-        if companion.poll() is None:
-            companion.kill()
-            companion.wait()
-        if sitl is not None:
-            sitl.terminate()
-            sitl.wait(timeout=60)
-    return JobRun(companion.returncode, stdout.decode(), stderr.decode(), out, record,
+        lambda port: [sys.executable, "-m", "sitl", "--vehicle", "plane", "--autopilot",
+                      autopilot, "--connect", f"udpout:127.0.0.1:{port}", "--lockstep",
+                      "--terrain", "parcel-f", "--seed", str(seed), "--record", str(record),
+                      *sitl_args],
+        timeout_s=timeout_s, listen_timeout_s=120.0, cwd=ROOT, peer_stderr=subprocess.PIPE)
+    return JobRun(run.status, run.stdout.decode(), run.stderr.decode(), out, record,
                   read_waypoints(mission))
 
 

@@ -28,9 +28,9 @@ from companion.cli import main as companion_main
 from companion.planning.clearance import ClearanceField
 from companion.planning.mapdata import VineyardMap
 from companion.rover4ws import RoverGeometry
-from conftest import listening_port
 from mission_io.geo import LocalFrame
 from mission_io.rover4ws import Rover4wsCommand
+from sitl.process import run_with_peer
 
 ROOT = Path(__file__).resolve().parent.parent
 FloatArray = NDArray[np.float64]
@@ -65,28 +65,17 @@ def run_rover(map_dir: Path, out: Path, home: tuple[float, float], *,
     `heading_deg` (from true north; None: the SITL's default, north), recording its .tlog."""
     where = f"{home[0]!r},{home[1]!r}" + ("" if heading_deg is None else f",,{heading_deg!r}")
     tlog = out.parent / f"{out.name}.sitl.tlog"
-    companion = subprocess.Popen(
+    run = run_with_peer(
         [sys.executable, "-m", "companion", "run", "--vehicle", "rover4ws", "--connect",
          "udpin:127.0.0.1:0", "--map", str(map_dir), "--out", str(out), "--timeout", "60",
          *args],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    sitl = None
-    try:
-        port = listening_port(companion, timeout_s=60.0)
-        sitl = subprocess.Popen(
-            [sys.executable, "-m", "sitl", "--vehicle", "rover4ws", "--autopilot", autopilot,
-             "--connect", f"udpout:127.0.0.1:{port}", "--lockstep", "--terrain",
-             str(map_dir / "dem.tif"), "--home", where, "--record",
-             str(tlog)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        stdout, stderr = companion.communicate(timeout=timeout_s)
-    finally:
-        if companion.poll() is None:
-            companion.kill()
-            companion.wait()
-        if sitl is not None:
-            sitl.terminate()
-            sitl.wait(timeout=30)
-    return Run(companion.returncode, stdout.decode(), stderr.decode(), out, tlog)
+        lambda port: [sys.executable, "-m", "sitl", "--vehicle", "rover4ws", "--autopilot",
+                      autopilot, "--connect", f"udpout:127.0.0.1:{port}", "--lockstep",
+                      "--terrain", str(map_dir / "dem.tif"), "--home", where, "--record",
+                      str(tlog)],
+        timeout_s=timeout_s, listen_timeout_s=60.0, cwd=ROOT, peer_stderr=subprocess.PIPE,
+        peer_stop_s=30.0)
+    return Run(run.status, run.stdout.decode(), run.stderr.decode(), out, tlog)
 
 
 @dataclass(frozen=True, eq=False)
