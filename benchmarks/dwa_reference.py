@@ -52,7 +52,10 @@ class ReferenceStep:
 
     def __call__(self, st: DwaState, path: GuidePath, s_proj: float, stop_at_end: bool,
                  unchecked_from_m: float | None = None, nav: NavigationFunction | None = None,
-                 blocked: FloatArray | None = None) -> tuple[float, float, float] | None:
+                 blocked: FloatArray | None = None, alpha: float | None = None
+                 ) -> tuple[float, float, float] | None:
+        """The old step; `alpha` (the clearance reward's weight, None: the settings') is the
+        one parameter added since."""
         s, g = self.s, self.g
         T = s.period_s
         dmax, rate = g.max_steer_rad, g.max_steer_rate_rad_s * T
@@ -120,7 +123,8 @@ class ReferenceStep:
         e_head = np.abs(wrap(h[:, -1] - pth_end))
         clear = self._field_flat[cells[self._centre_disc]].min(axis=1) - g.disc_radius_m
         smooth = ((DF - st.delta_front) ** 2 + (DR - st.delta_rear) ** 2) / (rate * rate)
-        J = (beta_goal * d_goal - s.alpha * np.minimum(clear, s.clearance_cap_m)
+        J = (beta_goal * d_goal - (s.alpha if alpha is None else alpha)
+             * np.minimum(clear, s.clearance_cap_m)
              + s.w_track * e_track + w_head * e_head + s.w_smooth * smooth
              + s.w_crab * np.abs(beta) + s.w_speed * ((V - v_ref) / vmax) ** 2)
         J = np.where(ok, J, np.inf)

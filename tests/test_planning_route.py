@@ -182,3 +182,36 @@ def test_a_start_at_a_lanes_mouth_plans() -> None:
     for a, b in itertools.pairwise(segs):
         assert b["i0"] == a["i1"] and b["i1"] > b["i0"]
     assert sum(s["kind"] == "lane" for s in segs) == len(m.lanes)
+
+
+@pytest.mark.parametrize("off_deg", [75.0, -75.0, 120.0, -120.0])
+def test_a_rover_put_down_at_a_narrow_lanes_mouth_facing_across_it_plans(off_deg: float) -> None:
+    """Put down at the mouth of a 1.8 m-spacing lane facing 75 or 120 deg off the lane (either
+    way): the transit onto the lane turns in the headland (with reverse where it must) and the
+    whole route follows, starting where the rover stands, every lane driven once, the
+    footprint off the rows and inside the parcel and the reference within the vehicle's
+    limits. (At -75 deg the local planner used to stand still at the start, the clearance
+    reward outweighing the progress at rest, and the route failed.)"""
+    from companion.planning.lanes import lane_passes
+
+    m = load_map(map_dir("spacing_1_8"))
+    entry = next(p for p in lane_passes(m, G) if p.lane == 0).entry_pose("start")
+    start = np.array([entry[0], entry[1], entry[2] + math.radians(off_deg)])
+    plan = plan_route(m, np.random.default_rng(1), start)
+    ref = plan.reference
+    assert plan.start_source == "given"
+    assert math.hypot(ref.x[0] - start[0], ref.y[0] - start[1]) < 1e-9
+    assert abs(float(np.angle(np.exp(1j * (ref.theta[0] - start[2]))))) < 1e-6
+    assert plan.segments[0]["kind"] == "transit" and plan.connections[0].kind == "transit"
+    keys = [p.key for p in plan.passes]
+    assert sorted(keys) == sorted((ln.parcel, ln.lane) for ln in m.lanes)
+    assert len(set(keys)) == len(keys)
+    assert plan.min_clearance_m > 0.0
+    values = _cells_under_footprints(m, ref.x[::2], ref.y[::2], ref.theta[::2])
+    assert not np.any(values == m.values["row"])
+    assert not np.any(values == m.values["outside"])
+    assert np.abs(ref.curvature).max() <= G.max_curvature_1_m + 1e-6
+    assert np.abs(ref.delta_front).max() <= G.max_steer_rad + 1e-9
+    assert np.abs(ref.delta_rear).max() <= G.max_steer_rad + 1e-9
+    assert np.hypot(np.diff(ref.x), np.diff(ref.y)).max() <= G.max_speed_m_s * 0.1 + 1e-6
+    assert plan.max_junction_gap_m < 1e-6

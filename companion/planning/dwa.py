@@ -37,6 +37,19 @@ local minimum in front of the obstacle. Then, as in the global dynamic window of
 a navigation function: the grid distance (Dijkstra over 8-connected cells where the vehicle's
 centre fits) to the first clear path point beyond the blockage, and the blocked path points
 drop out of e_track and the heading term, until the vehicle is past it.
+
+At rest, the clearance reward can outweigh the progress a first, slow step buys: a rover put
+down facing a row end or the boundary (its path turning away from it only after a metre) then
+chooses to stay where it is, which is a fixed point of the step (the same state, the same
+choice), and the piece would fail. Where that happens short of the piece's end (or the vehicle
+has stood still `stall_steps` there), the rest of the piece is driven without the clearance
+reward (alpha = 0): the global planner's path is clear by its own margin, and every command is
+still checked against the obstacles with `margin_m`. Nothing changes where the piece was
+driven before.
+
+The step evaluates the window's commands in numpy all at once (per steering pair what depends
+on the pair only; rollouts, collision checks and costs only for the commands still in the
+running; the map's distance field and "free" tables computed once per map), `step`'s docstring.
 """
 
 from __future__ import annotations
@@ -356,10 +369,11 @@ class Dwa:
 
     def step(self, st: DwaState, path: GuidePath, s_proj: float, stop_at_end: bool,
              unchecked_from_m: float | None = None, nav: NavigationFunction | None = None,
-             blocked: FloatArray | None = None) -> tuple[float, float, float] | None:
+             blocked: FloatArray | None = None, alpha: float | None = None
+             ) -> tuple[float, float, float] | None:
         """One DWA step: the chosen (u, delta_F, delta_R), or None when nothing is admissible.
         `nav` and `blocked` (per path sample, 1 where the path is blocked): the avoidance mode
-        (module docstring).
+        (module docstring). `alpha`: the clearance reward's weight (None: the settings').
 
         The window's n_speed x n_front x n_rear commands are numbered u-major (command
         k = i_u P + i_f n_rear + i_r, P = n_front n_rear). What depends on the steering pair
@@ -505,7 +519,7 @@ class Dwa:
                 .reshape(-1) / (rate * rate)) * s.w_smooth
         crab = s.w_crab * np.abs(beta)
         J = beta_goal * d_goal
-        J -= s.alpha * np.minimum(clear, s.clearance_cap_m)
+        J -= (s.alpha if alpha is None else alpha) * np.minimum(clear, s.clearance_cap_m)
         J += s.w_track * e_track
         J += w_head * e_head
         J += pair[ip]
@@ -548,6 +562,7 @@ class Dwa:
         nav_until = -1.0
         need = 0.5 * g.width_m + s.margin_m + self.field.slack_m
         stalled = 0
+        alpha = s.alpha
         while steps < s.max_steps:
             lo, hi = max(0, idx - 20), min(len(path.s), idx + 200)
             d2 = (path.poses[lo:hi, 0] - st.x) ** 2 + (path.poses[lo:hi, 1] - st.y) ** 2
@@ -576,13 +591,24 @@ class Dwa:
             if nav is not None and s_proj >= nav_until - 0.05:
                 nav = None
             cmd = self.step(st, path, s_proj, stop_at_end, settle_from_m, nav,
-                            blocked if nav is not None else None)
+                            blocked if nav is not None else None, alpha)
+            end_s = settle_from_m if settle_from_m is not None else path.length_m
+            far = end_s - s_proj >= s.give_up_m
+            fixed = st.u == 0.0 and cmd == (0.0, st.delta_front, st.delta_rear)
             stalled = stalled + 1 if cmd is not None and abs(cmd[0]) < 0.01 \
                 and abs(st.u) < 0.01 else 0
+            if alpha != 0.0 and cmd is not None and far and (fixed
+                                                              or stalled > s.stall_steps):
+                # stuck at rest short of the end, where this would fail (module docstring):
+                # on without the clearance reward for the rest of this piece
+                alpha = 0.0
+                cmd = self.step(st, path, s_proj, stop_at_end, settle_from_m, nav,
+                                blocked if nav is not None else None, alpha)
+                stalled = 1 if cmd is not None and abs(cmd[0]) < 0.01 \
+                    and abs(st.u) < 0.01 else 0
             if cmd is None or stalled > s.stall_steps:
                 # boxed in: done if it is (nearly) there, else a failure for the caller
-                end_s = settle_from_m if settle_from_m is not None else path.length_m
-                reached = end_s - s_proj < s.give_up_m and abs(st.u) < 0.05
+                reached = not far and abs(st.u) < 0.05
                 break
             u, df, dr = cmd
             tf, tr = math.tan(df), math.tan(dr)
