@@ -252,3 +252,17 @@ def test_the_whole_parcel(parcel_f: Path, tmp_path: Path) -> None:
     lanes = len(vmap.lanes)
     judged = Judged(run, parcel_f, None)
     judged.assert_drove_cleanly(lanes)
+
+
+def test_put_down_facing_75_deg_off_a_narrow_lane(tmp_path: Path) -> None:
+    """Standing at the mouth of a 1.8 m-spacing lane facing 75 deg (clockwise) off it, where
+    the route once could not be planned (exit 1): the rover turns onto the lane in the
+    headland and drives two lanes cleanly, judged on the SITL's record."""
+    folder = layout_map("spacing_1_8")
+    vmap = load_map(folder)
+    run = run_rover(folder, tmp_path / "out", mouth(vmap, 0, "start"),
+                    heading_deg=(into_lane_deg(vmap, 0, "start") + 75.0) % 360.0,
+                    args=("--lanes", "2"))
+    judged = Judged(run, folder, 2)
+    judged.assert_drove_cleanly(2)
+    assert judged.route["segments"][0]["kind"] == "transit"
