@@ -16,10 +16,13 @@ global KD-tree):
 3. Rows across: in blocks of `block_m` along the rows, the 1D density profile across them
    (bins `bin_m`, Gaussian smoothing) has one peak per row; peaks must be filled over at least
    `min_fill` of the block and stand out (prominence at least half their height). The
-   inter-row spacing is the median distance between neighbouring peaks.
+   profile is taken across the block's local row direction (the sharpest of the sheared
+   profiles with slopes up to 0.3), so a curved row's end, which crosses its block at a
+   slope, is one sharp peak and not a smear. The inter-row spacing is the median distance
+   between neighbouring peaks.
 4. Tracking: peaks of consecutive blocks are linked into tracks (nearest prediction within
-   0.3 spacing, slope-extrapolated, so curved rows are followed); a track may skip up to
-   `max_gap_m` of blocks (gaps of missing plants).
+   0.3 spacing, slope-extrapolated, a new track with its block's local slope, so curved rows
+   are followed); a track may skip up to `max_gap_m` of blocks (gaps of missing plants).
 5. Axis: each track's points (within `corridor_fraction` x spacing of it) are cut into
    `slice_m` slices along the row; a slice's axis point is the centroid of its points
    (twice, the second time within a narrower corridor). Slices with few points are gaps; runs
@@ -200,23 +203,58 @@ def dominant_direction(xy: NDArray[np.floating], settings: RowSettings) -> float
     return math.radians(float(fine[int(np.argmax(fine_scores))]) % 180.0)
 
 
+#: the steepest a row may run against its parcel's direction (dv/du, ~17 deg): the shear
+#: search of a block's profile and the tracks' extrapolation stay within it
+_MAX_SLOPE = 0.3
+
+
 @dataclass
 class _Track:
     us: list[float]
     vs: list[float]
+    #: the local slope dv/du of the block the track started in (its prediction until it
+    #: has two points)
+    slope0: float = 0.0
 
     def predict(self, u: float) -> float:
         if len(self.us) < 2:
-            return self.vs[-1]
+            return self.vs[-1] + self.slope0 * (u - self.us[-1])
         du = self.us[-1] - self.us[-2]
         slope = (self.vs[-1] - self.vs[-2]) / du if du else 0.0
-        slope = max(-0.3, min(0.3, slope))
+        slope = max(-_MAX_SLOPE, min(_MAX_SLOPE, slope))
         return self.vs[-1] + slope * (u - self.us[-1])
 
 
+@dataclass(frozen=True)
+class _BlockPeaks:
+    """One block's rows: its centre u, the local slope dv/du of its rows and the rows' v at
+    the centre."""
+
+    u: float
+    slope: float
+    v: FloatArray
+
+
+def _block_slopes(settings: RowSettings) -> FloatArray:
+    """The sheared profiles tried per block: slopes within `_MAX_SLOPE`, in steps that leave
+    at most one bin of residual blur across the block (step x block / 2 <= bin), nearest 0
+    first (a block without a row structure keeps the unsheared profile: ties go to the
+    first)."""
+    step = 2.0 * settings.bin_m / settings.block_m
+    n = math.ceil(_MAX_SLOPE / step)
+    k = np.arange(-n, n + 1, dtype=np.float64)
+    return k[np.argsort(np.abs(k), kind="stable")] * step
+
+
 def _block_peaks(u: FloatArray, v: FloatArray, settings: RowSettings
-                 ) -> list[tuple[float, FloatArray]]:
-    """(block centre u, peak v positions) per block along u (step 3)."""
+                 ) -> list[_BlockPeaks]:
+    """The peaks of each block along u (step 3). A curved row crosses a block at a slope: its
+    profile across the block is smeared by slope x block (at the end of a 2 m bow over 45 m,
+    ~1 m in a 5 m block: less than the fill threshold at low density, and the linking gate is
+    0.3 spacing). So the profile is taken across the block's local row direction: of the
+    shears v - slope (u - centre) with |slope| <= `_MAX_SLOPE`, the sharpest (largest sum of
+    squares of the smoothed profile, which is largest when the points pile into narrow
+    peaks), and the peaks are the rows' v at the block's centre."""
     if len(u) == 0:
         return []
     u0 = float(u.min())
@@ -224,22 +262,34 @@ def _block_peaks(u: FloatArray, v: FloatArray, settings: RowSettings
     block = np.floor((u - u0) / settings.block_m).astype(np.int64)
     order = np.argsort(block, kind="stable")
     bounds = np.searchsorted(block[order], np.arange(n_blocks + 1))
-    v_lo = float(v.min()) - 1.0
-    n_bins = int((float(v.max()) + 1.0 - v_lo) / settings.bin_m) + 1
+    # a shear moves points by at most _MAX_SLOPE x half a block: keep them inside the bins
+    pad = 1.0 + _MAX_SLOPE * 0.5 * settings.block_m
+    v_lo = float(v.min()) - pad
+    n_bins = int((float(v.max()) + pad - v_lo) / settings.bin_m) + 1
     # a block's row is `block_m / cell` representatives long and `bin / cell` wide per bin
     per_bin_full = (settings.block_m / settings.cell_m) * (settings.bin_m / settings.cell_m)
     threshold = settings.min_fill * per_bin_full
     sigma_bins = max(0.1 / settings.bin_m, 1.0)
     distance = max(int(0.6 * settings.min_spacing_m / settings.bin_m), 1)
     half = max(int(0.25 * settings.min_spacing_m / settings.bin_m), 1)
-    out: list[tuple[float, FloatArray]] = []
+    slopes = _block_slopes(settings)
+    out: list[_BlockPeaks] = []
     for b in range(n_blocks):
         sel = order[bounds[b]:bounds[b + 1]]
         if len(sel) < threshold:
             continue
-        idx = ((v[sel] - v_lo) / settings.bin_m).astype(np.int64)
-        profile = ndimage.gaussian_filter1d(np.bincount(idx, minlength=n_bins).astype(float),
-                                            sigma_bins, mode="constant")
+        u_c = u0 + (b + 0.5) * settings.block_m
+        du = u[sel] - u_c
+        best_score = -1.0
+        best_slope = 0.0
+        profile = np.empty(0)
+        for slope in slopes:  # a few dozen bincounts of the block's representatives
+            idx = ((v[sel] - slope * du - v_lo) / settings.bin_m).astype(np.int64)
+            trial = ndimage.gaussian_filter1d(
+                np.bincount(idx, minlength=n_bins).astype(float), sigma_bins, mode="constant")
+            score = float((trial * trial).sum())
+            if score > best_score:
+                best_score, best_slope, profile = score, float(slope), trial
         # a row stands out of the lanes beside it: prominence, not just height (a plateau
         # of another parcel's rows crossing the block has noise peaks, but no prominent one)
         peaks, props = signal.find_peaks(profile, height=threshold, distance=distance,
@@ -253,12 +303,12 @@ def _block_peaks(u: FloatArray, v: FloatArray, settings: RowSettings
             w = profile[lo:hi]
             refined[k] = v_lo + settings.bin_m * (
                 float((np.arange(lo, hi) * w).sum() / w.sum()) + 0.5)
-        out.append((u0 + (b + 0.5) * settings.block_m, refined))
+        out.append(_BlockPeaks(u_c, best_slope, refined))
     return out
 
 
-def _estimate_spacing(peaks: list[tuple[float, FloatArray]], settings: RowSettings) -> float:
-    diffs = np.concatenate([np.diff(np.sort(v)) for _, v in peaks if len(v) > 1] or
+def _estimate_spacing(peaks: list[_BlockPeaks], settings: RowSettings) -> float:
+    diffs = np.concatenate([np.diff(np.sort(p.v)) for p in peaks if len(p.v) > 1] or
                            [np.empty(0)])
     diffs = diffs[(diffs >= settings.min_spacing_m) & (diffs <= settings.max_spacing_m)]
     if not len(diffs):
@@ -266,14 +316,15 @@ def _estimate_spacing(peaks: list[tuple[float, FloatArray]], settings: RowSettin
     return float(np.median(diffs))
 
 
-def _link(peaks: list[tuple[float, FloatArray]], spacing_m: float, settings: RowSettings
+def _link(peaks: list[_BlockPeaks], spacing_m: float, settings: RowSettings
           ) -> list[_Track]:
     """Step 4: greedy nearest-prediction linking of block peaks into tracks."""
     gate = 0.3 * spacing_m
     max_skip = settings.max_gap_m + settings.block_m
     active: list[_Track] = []
     done: list[_Track] = []
-    for u_b, vs in peaks:
+    for block in peaks:
+        u_b, vs = block.u, block.v
         still: list[_Track] = []
         for t in active:
             (still if u_b - t.us[-1] <= max_skip + 1e-9 else done).append(t)
@@ -294,7 +345,7 @@ def _link(peaks: list[tuple[float, FloatArray]], spacing_m: float, settings: Row
             active[ti].vs.append(float(vs[vi]))
         for vi, v in enumerate(vs):
             if vi not in used_v:
-                active.append(_Track([u_b], [float(v)]))
+                active.append(_Track([u_b], [float(v)], block.slope))
     return done + active
 
 
