@@ -17,12 +17,13 @@ global KD-tree):
    (bins `bin_m`, Gaussian smoothing) has one peak per row; peaks must be filled over at least
    `min_fill` of the block and stand out (prominence at least half their height). The
    profile is taken across the block's local row direction (the sharpest of the sheared
-   profiles with slopes up to 0.3), so a curved row's end, which crosses its block at a
-   slope, is one sharp peak and not a smear. The inter-row spacing is the median distance
-   between neighbouring peaks.
+   profiles with slopes below 0.4), so a curved row's end, which crosses its block at a
+   slope, is one sharp peak and not a smear; a block sharpest at the range's end holds
+   another parcel's rows and is left to a later pass. The inter-row spacing is the median
+   distance between neighbouring peaks.
 4. Tracking: peaks of consecutive blocks are linked into tracks (nearest prediction within
-   0.3 spacing, slope-extrapolated, a new track with its block's local slope, so curved rows
-   are followed); a track may skip up to `max_gap_m` of blocks (gaps of missing plants).
+   0.3 spacing; the prediction integrates the blocks' local slopes, so curved rows are
+   followed); a track may skip up to `max_gap_m` of blocks (gaps of missing plants).
 5. Axis: each track's points (within `corridor_fraction` x spacing of it) are cut into
    `slice_m` slices along the row; a slice's axis point is the centroid of its points
    (twice, the second time within a narrower corridor). Slices with few points are gaps; runs
@@ -203,26 +204,26 @@ def dominant_direction(xy: NDArray[np.floating], settings: RowSettings) -> float
     return math.radians(float(fine[int(np.argmax(fine_scores))]) % 180.0)
 
 
-#: the steepest a row may run against its parcel's direction (dv/du, ~17 deg): the shear
-#: search of a block's profile and the tracks' extrapolation stay within it
-_MAX_SLOPE = 0.3
+#: the steepest a row may run against its parcel's direction (dv/du, ~22 deg): the shear
+#: search of a block's profile. A 3 m bow over 45 m ends at 0.27, and the parcel's direction
+#: (the sharpest over the whole block) may lean ~4 deg (0.07) to one of the bow's halves;
+#: rows of another parcel 30 deg or more off (0.58) stay outside
+_MAX_SLOPE = 0.4
 
 
 @dataclass
 class _Track:
     us: list[float]
     vs: list[float]
-    #: the local slope dv/du of the block the track started in (its prediction until it
-    #: has two points)
-    slope0: float = 0.0
+    #: the local slope dv/du of the row at the track's last block (`_BlockPeaks.slope`)
+    slope: float = 0.0
 
-    def predict(self, u: float) -> float:
-        if len(self.us) < 2:
-            return self.vs[-1] + self.slope0 * (u - self.us[-1])
-        du = self.us[-1] - self.us[-2]
-        slope = (self.vs[-1] - self.vs[-2]) / du if du else 0.0
-        slope = max(-_MAX_SLOPE, min(_MAX_SLOPE, slope))
-        return self.vs[-1] + slope * (u - self.us[-1])
+    def predict(self, u: float, slope_at_u: float) -> float:
+        """The row's v at `u`, a block whose local slope is `slope_at_u`: the trapezoid
+        integral of the slope from the last block (exact for a parabolic bow). A row of
+        another direction misses this prediction, also where its rows alias into the same v
+        block after block."""
+        return self.vs[-1] + 0.5 * (self.slope + slope_at_u) * (u - self.us[-1])
 
 
 @dataclass(frozen=True)
@@ -250,11 +251,12 @@ def _block_peaks(u: FloatArray, v: FloatArray, settings: RowSettings
                  ) -> list[_BlockPeaks]:
     """The peaks of each block along u (step 3). A curved row crosses a block at a slope: its
     profile across the block is smeared by slope x block (at the end of a 2 m bow over 45 m,
-    ~1 m in a 5 m block: less than the fill threshold at low density, and the linking gate is
-    0.3 spacing). So the profile is taken across the block's local row direction: of the
-    shears v - slope (u - centre) with |slope| <= `_MAX_SLOPE`, the sharpest (largest sum of
-    squares of the smoothed profile, which is largest when the points pile into narrow
-    peaks), and the peaks are the rows' v at the block's centre."""
+    ~1 m in a 5 m block: below the fill threshold or split). So the profile is taken across
+    the block's local row direction: of the shears v - slope (u - centre) with |slope| <=
+    `_MAX_SLOPE`, the sharpest (largest sum of squares of the smoothed profile, which is
+    largest when the points pile into narrow peaks); the peaks are the rows' v at the
+    block's centre. A block sharpest at the range's end is skipped: its rows run steeper
+    than this parcel's may bend (another parcel's, found in a later pass)."""
     if len(u) == 0:
         return []
     u0 = float(u.min())
@@ -290,6 +292,10 @@ def _block_peaks(u: FloatArray, v: FloatArray, settings: RowSettings
             score = float((trial * trial).sum())
             if score > best_score:
                 best_score, best_slope, profile = score, float(slope), trial
+        if abs(best_slope) >= _MAX_SLOPE:
+            # sharpest at the range's end: the block's rows run steeper than the parcel's
+            # rows may bend (another parcel's rows, found in another pass)
+            continue
         # a row stands out of the lanes beside it: prominence, not just height (a plateau
         # of another parcel's rows crossing the block has noise peaks, but no prominent one)
         peaks, props = signal.find_peaks(profile, height=threshold, distance=distance,
@@ -330,9 +336,9 @@ def _link(peaks: list[_BlockPeaks], spacing_m: float, settings: RowSettings
             (still if u_b - t.us[-1] <= max_skip + 1e-9 else done).append(t)
         active = still
         pairs = sorted(
-            (abs(t.predict(u_b) - float(v)), ti, vi)
+            (abs(t.predict(u_b, block.slope) - float(v)), ti, vi)
             for ti, t in enumerate(active) for vi, v in enumerate(vs)
-            if abs(t.predict(u_b) - float(v)) <= gate
+            if abs(t.predict(u_b, block.slope) - float(v)) <= gate
         )
         used_t: set[int] = set()
         used_v: set[int] = set()
@@ -343,6 +349,7 @@ def _link(peaks: list[_BlockPeaks], spacing_m: float, settings: RowSettings
             used_v.add(vi)
             active[ti].us.append(u_b)
             active[ti].vs.append(float(vs[vi]))
+            active[ti].slope = block.slope
         for vi, v in enumerate(vs):
             if vi not in used_v:
                 active.append(_Track([u_b], [float(v)], block.slope))
