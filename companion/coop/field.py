@@ -111,6 +111,9 @@ def add_field_command(subparsers: Any) -> argparse.ArgumentParser:
                              "headland nearest to it (default: either)")
     parser.add_argument("--copter-start", metavar="LAT,LON",
                         help="where the quadrotor stands (its home), likewise")
+    parser.add_argument("--copter-return-agl-m", type=float, default=None, metavar="M",
+                        help="the quadrotor's return height above the terrain (companion run "
+                             "--return-agl-m; default: its own, the paper's 3 m)")
     parser.add_argument("--rover-tlog", metavar="FILE",
                         help="the rover SITL's own .tlog to judge (default: the companion's "
                              "run.tlog)")
@@ -133,6 +136,7 @@ class FieldInputs:
     connect_timeout_s: float = 60.0
     #: where each vehicle stands, the map's local frame (those given)
     starts: dict[str, FloatArray] = dataclasses.field(default_factory=dict)
+    copter_return_agl_m: float | None = None
 
 
 def field_inputs(args: argparse.Namespace) -> FieldInputs:
@@ -142,8 +146,9 @@ def field_inputs(args: argparse.Namespace) -> FieldInputs:
         except LinkError as exc:
             raise FieldInputError(f"{name}: {exc}") from None
     for name, value in (("--timeout-s", args.timeout_s),
-                        ("--connect-timeout-s", args.connect_timeout_s)):
-        if not (math.isfinite(value) and value > 0):
+                        ("--connect-timeout-s", args.connect_timeout_s),
+                        ("--copter-return-agl-m", args.copter_return_agl_m)):
+        if value is not None and not (math.isfinite(value) and value > 0):
             raise FieldInputError(f"{name} must be a number > 0, not {value!r}")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -157,7 +162,8 @@ def field_inputs(args: argparse.Namespace) -> FieldInputs:
         if given is not None:
             starts[v] = _start(vmap, f"--{v}-start", given)
     return FieldInputs(args.map, vmap, {"rover": args.rover, "copter": args.copter}, out,
-                       args.seed, args.timeout_s, tlogs, args.connect_timeout_s, starts)
+                       args.seed, args.timeout_s, tlogs, args.connect_timeout_s, starts,
+                       args.copter_return_agl_m)
 
 
 def _start(vmap: VineyardMap, name: str, text: str) -> FloatArray:
@@ -185,10 +191,12 @@ class VehicleRun:
 
 
 def companion_argv(vehicle: str, inputs: FieldInputs, work: Path, gate: str) -> list[str]:
+    extra = ([] if vehicle != "copter" or inputs.copter_return_agl_m is None
+             else ["--return-agl-m", f"{inputs.copter_return_agl_m!r}"])
     return [sys.executable, "-m", "companion", "run", "--vehicle", RUN_VEHICLE[vehicle],
             "--connect", inputs.urls[vehicle], "--map", inputs.map_dir, "--work", str(work),
             "--headlands", gate, "--out", str(inputs.out / vehicle), "--seed",
-            str(inputs.seed), "--timeout", f"{inputs.connect_timeout_s:g}"]
+            str(inputs.seed), "--timeout", f"{inputs.connect_timeout_s:g}", *extra]
 
 
 def _relay(run: VehicleRun, line: bytes, log: IO[str]) -> None:

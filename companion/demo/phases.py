@@ -36,6 +36,11 @@ HOST = "127.0.0.1"
 QUANTUM_MS = 20
 
 
+#: the quadrotor's return over Parcel F's canopy: the paper's 3 m clears its tallest rows by
+#: 0.70 m only, 3.29 m by the 1 m the job keeps (docs/control_copter.md §9)
+COPTER_RETURN_AGL_M = 3.4
+
+
 def _py(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
@@ -252,7 +257,8 @@ class Demo:
             "companion", "field", "--map", str(self.layout.map), "--rover", self.url(ROVER),
             "--copter", self.url(COPTER), "--out", str(self.layout.field),
             "--seed", str(self.settings.seed), "--rover-start", ROVER.lat_lon(),
-            "--copter-start", COPTER.lat_lon(), "--rover-tlog", str(self.layout.tlog(ROVER.name)),
+            "--copter-start", COPTER.lat_lon(), "--copter-return-agl-m",
+            f"{COPTER_RETURN_AGL_M!r}", "--rover-tlog", str(self.layout.tlog(ROVER.name)),
             "--copter-tlog", str(self.layout.tlog(COPTER.name))))
         status = await self._watch(job, bar, d.field_s, self.layout.tlog(ROVER.name))
         if status != 0:
