@@ -43,7 +43,7 @@ from companion.control.copter_setpoints import (
 )
 from companion.coop.gate import HeadlandGate, OpenGate
 from companion.coop.work import WorkOrder
-from companion.errors import CompanionError
+from companion.errors import CompanionError, VehicleTimeoutError
 from companion.guidance.copter_reference import CopterReferenceSettings
 from companion.jobs.copter_gate import (
     GateCursor,
@@ -209,6 +209,20 @@ class CopterReport:
     gate_events: tuple[GateEvent, ...] = ()
 
 
+async def _disarm(vehicle: Vehicle, runner: OffboardRunner, timeout_s: float) -> None:
+    """Disarmed on the ground after the hand-back to the landing mode: that mode finishes the
+    touch-down and disarms by itself (ArduCopter LAND, PX4 COM_DISARM_LAND) — the map's DEM
+    the reference lands on may stand a little above the ground the vehicle meets, where an
+    immediate DISARM is refused ("in flight") — and only if it has not within `timeout_s`
+    is the disarm asked for."""
+    try:
+        await vehicle.wait_heartbeat(lambda hb: not hb.armed, "disarmed", timeout_s=timeout_s)
+    except VehicleTimeoutError:
+        async with runner.hold():
+            await vehicle.disarm(confirm=False)
+        await vehicle.wait_heartbeat(lambda hb: not hb.armed, "disarmed", timeout_s=timeout_s)
+
+
 def landing_mode(vehicle: Vehicle) -> str:
     return "AUTO.LAND" if vehicle.flavour is Flavour.PX4 else "LAND"
 
@@ -257,10 +271,7 @@ async def fly_copter_map(vehicle: Vehicle, runner: OffboardRunner, map_dir: str 
     landed = None
     if report.outcome is JobOutcome.DONE:
         if vehicle.armed:
-            async with runner.hold():
-                await vehicle.disarm(confirm=False)
-            await vehicle.wait_heartbeat(lambda hb: not hb.armed, "disarmed",
-                                         timeout_s=s.disarm_timeout_s)
+            await _disarm(vehicle, runner, s.disarm_timeout_s)
         last = vehicle.latest("ODOMETRY")
         if last is not None:
             landed = math.hypot(last.x, last.y)
