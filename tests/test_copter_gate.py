@@ -85,6 +85,7 @@ class ScriptedGate:
 
 def companion_main(argv: list[str]) -> int:
     """`python tests/test_copter_gate.py LOG REFUSE_JSON <companion run arguments>`."""
+    from companion.config import resolve_args
     from companion.jobs.copter_run import run_copter_map
     from companion.run import add_run_command
 
@@ -93,6 +94,7 @@ def companion_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="companion")
     add_run_command(parser.add_subparsers())
     args = parser.parse_args(["run", *argv[2:]])
+    resolve_args(args)  # the defaults in place, as `companion run` does (companion.config)
     gates: list[ScriptedGate] = []
 
     def open_gate(vehicle: Vehicle) -> AbstractAsyncContextManager[HeadlandGate]:
