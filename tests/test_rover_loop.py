@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from field_support import into_lane_deg, mouth
 from numpy.typing import NDArray
 from planning_maps import map_dir as layout_map
 from rover_loop_support import (
@@ -45,28 +46,13 @@ from rover_loop_support import (
     steering_settled,
 )
 
-from companion.planning.lanes import lane_passes
-from companion.planning.mapdata import VineyardMap, load_map
-from companion.planning.outputs import heading_deg_of
+from companion.planning.mapdata import load_map
 from companion.rover4ws import RoverGeometry
 from mission_io.modes import Flavour, VehicleKind, mode_table
 
 G = RoverGeometry()
 FloatArray = NDArray[np.float64]
 EPS = 5e-3  # the wheel QP's slip tolerance (WheelQpSettings.slip_tolerance)
-
-
-def mouth(vmap: VineyardMap, lane: int, side: str) -> tuple[float, float]:
-    """(lat, lon) of a lane's mouth in a headland: where the rover starts."""
-    p = next(p for p in lane_passes(vmap, G) if p.lane == lane).mouth(side)
-    lon, lat = vmap.to_lonlat(np.array([p[0]]), np.array([p[1]]))
-    return float(lat[0]), float(lon[0])
-
-
-def into_lane_deg(vmap: VineyardMap, lane: int, side: str) -> float:
-    """The heading (degrees from true north) into a lane from its mouth on `side`."""
-    theta = next(p for p in lane_passes(vmap, G) if p.lane == lane).entry_pose(side)[2]
-    return float(heading_deg_of(vmap, np.array([theta]))[0])
 
 
 @pytest.fixture(scope="session")
