@@ -45,6 +45,7 @@ from companion.coop.wire import (
 )
 from companion.errors import CompanionError
 from companion.planning.cooperative import HeadlandKey
+from mission_io.taskgroup import task_group
 
 
 class GateLostError(CompanionError, ConnectionError):
@@ -227,26 +228,16 @@ async def headland_gate(address: str, vehicle: str, timeout_s: float
     deadline = answer.get("heartbeat_timeout_s")
     client = GateClient(vehicle, address, timeout_s, server_timeout_s=float(deadline)
                         if isinstance(deadline, int | float) and deadline > 0 else None)
-    body_error: BaseException | None = None
     try:
-        try:
-            async with asyncio.TaskGroup() as tg:
-                tasks = [tg.create_task(client._read(reader)),
-                         tg.create_task(client._write(writer)), tg.create_task(client._beat())]
-                try:
-                    yield client
-                except BaseException as exc:
-                    body_error = exc
-                    raise
-                finally:
-                    client._lose("closed")
-                    for task in tasks:
-                        task.cancel()
-        except BaseExceptionGroup as group_error:
-            # the TaskGroup wraps the body's exception (the tasks raise none): unwrap it
-            if body_error is None or group_error.exceptions != (body_error,):
-                raise
-            raise body_error from None
+        async with task_group() as tg:  # the body's own exception comes back as itself
+            tasks = [tg.create_task(client._read(reader)),
+                     tg.create_task(client._write(writer)), tg.create_task(client._beat())]
+            try:
+                yield client
+            finally:
+                client._lose("closed")
+                for task in tasks:
+                    task.cancel()
     finally:
         writer.close()
 

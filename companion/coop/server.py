@@ -24,6 +24,7 @@ from typing import Any
 from companion.coop.headlands import ReservationError, Reservations, check_key, check_name
 from companion.coop.wire import MAX_LINE, GateWireError, decode, encode, key_to_wire
 from companion.errors import CompanionError
+from mission_io.taskgroup import task_group
 
 
 class GateServerError(CompanionError, OSError):
@@ -253,26 +254,17 @@ async def serve_headlands(host: str = "127.0.0.1", port: int = 0,
     bound = listener.sockets[0].getsockname()
     server.address = (str(bound[0]), int(bound[1]))
     server._t0 = server._now()
-    body_error: BaseException | None = None
     try:
-        async with asyncio.TaskGroup() as tg:
+        async with task_group() as tg:  # the body's own exception comes back as itself
             server._tg = tg
             try:
                 yield server
-            except BaseException as exc:
-                body_error = exc
-                raise
             finally:
                 listener.close()
                 for conn in list(server._connections.values()):
                     server._drop(conn, "the server stopped")
                 for task in list(server._tasks):
                     task.cancel()
-    except BaseExceptionGroup as group_error:
-        # the TaskGroup wraps the body's exception (the tasks raise none): unwrap it
-        if body_error is None or group_error.exceptions != (body_error,):
-            raise
-        raise body_error from None
     finally:
         listener.close()
         with contextlib.suppress(TimeoutError):

@@ -29,6 +29,7 @@ from mission_io.link.tcp import TcpPort
 from mission_io.link.tlog import open_tlog, tlog_stamp
 from mission_io.link.udp import UdpPort
 from mission_io.link.urls import Endpoint, parse_url
+from mission_io.taskgroup import task_group
 
 _BATCH_BYTES = 1400  # send_many: datagrams below a typical path MTU (1500 less IP/UDP headers)
 
@@ -578,28 +579,15 @@ async def open_link(
     """
     endpoint = url if isinstance(url, Endpoint) else parse_url(url)
     link = Link(endpoint, settings if settings is not None else LinkSettings())
-    body_error: BaseException | None = None
-    unwrap = False
     try:
         await link._open()
-        try:
-            async with asyncio.TaskGroup() as group:
-                tasks = link._start_tasks(group)
-                try:
-                    yield link
-                except BaseException as exc:
-                    body_error = exc
-                    raise
-                finally:
-                    for task in tasks:
-                        task.cancel()
-        except BaseExceptionGroup as group_error:
-            # TaskGroup wraps the body's exception; hand callers their own exception back.
-            if body_error is None or group_error.exceptions != (body_error,):
-                raise
-            unwrap = True
-        if unwrap and body_error is not None:
-            raise body_error
+        async with task_group() as group:  # callers get their own exception back
+            tasks = link._start_tasks(group)
+            try:
+                yield link
+            finally:
+                for task in tasks:
+                    task.cancel()
     finally:
         link._close()
 
